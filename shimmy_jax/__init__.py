@@ -1,0 +1,32 @@
+"""shimmy_jax: a differentiable simulator of aircraft nose landing gear shimmy.
+
+Importing the package switches JAX to float64 (`jax_enable_x64`): states,
+parameters and time are float64 throughout, because stability margins and
+gradients near a Hopf point need more than single precision.
+"""
+
+import jax as _jax
+
+_jax.config.update("jax_enable_x64", True)
+
+from ._errors import ArgumentError as ArgumentError
+from ._errors import ParameterError as ParameterError
+from ._errors import ShimmyError as ShimmyError
+from ._errors import SolverFailure as SolverFailure
+from ._params import G_STANDARD as G_STANDARD
+from ._params import ParamInfo as ParamInfo
+from ._params import Parameters as Parameters
+from ._runway import FlatRunway as FlatRunway
+from ._runway import Runway as Runway
+from ._simulate import STATUS_NAMES as STATUS_NAMES
+from ._simulate import SimulationResult as SimulationResult
+from ._simulate import SolveOutput as SolveOutput
+from ._simulate import simulate as simulate
+from ._simulate import solve as solve
+from .models import MODELS as MODELS
+from .models import NLG5 as NLG5
+from .models import GearModel as GearModel
+from .models import NLG5Params as NLG5Params
+from .models import get_model as get_model
+
+__version__ = "0.1.0"

@@ -1,0 +1,409 @@
+"""One simulated run: Diffrax Dopri5 with a PID step-size controller.
+
+`solve` is the jittable core (it returns arrays and a status code and is what
+batched sweeps and gradients build on); `simulate` is the user entry point: it
+checks its arguments eagerly, calls the compiled core, and returns a
+`SimulationResult` with NumPy arrays, or raises `SolverFailure` when the solve
+did not reach its final time.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import time
+from pathlib import Path
+from typing import NamedTuple
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from ._errors import ArgumentError, SolverFailure
+from ._params import Parameters, check_arg
+from ._runway import FlatRunway, Runway
+from .models import GearModel, NLG5
+
+__all__ = [
+    "SimulationResult",
+    "SolveOutput",
+    "STATUS_NAMES",
+    "STATUS_MESSAGES",
+    "simulate",
+    "solve",
+    "check_speed",
+    "check_tolerances",
+    "default_max_steps",
+]
+
+DEFAULT_RTOL = 1e-8
+DEFAULT_ATOL = 1e-10
+DEFAULT_PSI0 = 1e-3
+
+STATUS_NAMES = ("ok", "max_steps", "dt_min", "diverged", "nonfinite", "solver_error")
+"""Status codes of a solve, by index: 0 = ok, 1 = step limit reached, 2 = step size
+fell below its minimum, 3 = the state left its physical bounds (stopped there),
+4 = a saved state is not finite, 5 = any other solver failure."""
+
+STATUS_MESSAGES = (
+    "the solve reached its final time",
+    "the maximum number of solver steps was reached (raise max_steps, or shorten t_final)",
+    "the step size fell below its minimum (the problem is too stiff for Dopri5 here)",
+    "the state left its physical bounds (|angle| > pi/2 or a non-finite value): the motion diverged",
+    "the solution contains non-finite values",
+    "the solver failed for another reason",
+)
+
+
+def default_max_steps(t_final: float, rtol: float = DEFAULT_RTOL) -> int:
+    """A step limit with a safety factor of about 2.5 over the steps the default gear needs.
+
+    The Table 1 gear takes about 8000 Dopri5 steps per simulated second at rtol 1e-8
+    (its 286 Hz bending mode sets the step); the count grows like rtol^(-1/5).
+    """
+    per_second = 20_000 * max(1.0, (DEFAULT_RTOL / float(rtol)) ** 0.2)
+    return int(max(20_000, math.ceil(per_second * t_final)))
+
+
+class SolveOutput(NamedTuple):
+    """Arrays returned by `solve` (all JAX arrays; leading batch axes under vmap).
+
+    Attributes:
+        ys: states on the save grid, shape (n_save, n_states); after a failure the
+            rows past the failure time are NaN.
+        t_end: time at which the solve stopped, s.
+        status: index into `STATUS_NAMES`.
+        num_steps: steps taken (accepted and rejected).
+        num_accepted: accepted steps.
+        num_rejected: rejected steps.
+    """
+
+    ys: Float[Array, "n_save state"]
+    t_end: Float[Array, ""]
+    status: Int[Array, ""]
+    num_steps: Int[Array, ""]
+    num_accepted: Int[Array, ""]
+    num_rejected: Int[Array, ""]
+
+
+def _status_code(result, ys) -> Int[Array, ""]:
+    R = diffrax.RESULTS
+    code = jnp.where(result == R.successful, 0, 5)
+    code = jnp.where(result == R.max_steps_reached, 1, code)
+    code = jnp.where(result == R.dt_min_reached, 2, code)
+    code = jnp.where(result == R.event_occurred, 3, code)
+    code = jnp.where((code == 0) & ~jnp.all(jnp.isfinite(ys)), 4, code)
+    return code.astype(jnp.int32)
+
+
+def solve(
+    model: GearModel,
+    params: Parameters,
+    V,
+    runway: Runway,
+    y0: Float[Array, " state"],
+    ts: Float[Array, " n_save"],
+    *,
+    rtol=DEFAULT_RTOL,
+    atol=DEFAULT_ATOL,
+    max_steps: int = 100_000,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    stop_on_divergence: bool = True,
+) -> SolveOutput:
+    """Integrates the model from `ts[0]` to `ts[-1]`, saving on `ts`. Jittable.
+
+    No argument checks happen here (they would not see traced values): use
+    `simulate` for user input.
+
+    Args:
+        model: the gear model (its vector field and bounds).
+        params: parameter set (scalars; vmap over it for batches).
+        V: forward speed, m/s.
+        runway: runway profile.
+        y0: initial state, shape (n_states,).
+        ts: increasing save times, s, shape (n_save,).
+        rtol, atol: relative and absolute tolerances of the PID controller.
+        max_steps: step limit (static).
+        adjoint: a diffrax adjoint for differentiation (default: recursive checkpointing).
+        stop_on_divergence: stop the solve when the state leaves the model's bounds.
+
+    Returns:
+        `SolveOutput`; never raises on a failed solve (see its `status`).
+    """
+    V = jnp.asarray(V, jnp.float64)
+    ts = jnp.asarray(ts, jnp.float64)
+    event = None
+    if stop_on_divergence:
+        event = diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y))
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(model.vector_field),
+        diffrax.Dopri5(),
+        t0=ts[0],
+        t1=ts[-1],
+        dt0=None,
+        y0=jnp.asarray(y0, jnp.float64),
+        args=(params, V, runway),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        event=event,
+        throw=False,
+    )
+    ys = sol.ys[0]
+    t_end = sol.ts[1][-1]
+    # Diffrax fills saves past an early stop with inf; mark them as missing.
+    ys = jnp.where((ts <= t_end)[:, None], ys, jnp.nan)
+    status = _status_code(sol.result, ys)
+    stats = sol.stats
+    return SolveOutput(
+        ys=ys,
+        t_end=t_end,
+        status=status,
+        num_steps=stats["num_steps"],
+        num_accepted=stats["num_accepted_steps"],
+        num_rejected=stats["num_rejected_steps"],
+    )
+
+
+_solve_jit = eqx.filter_jit(solve)
+
+
+@dataclasses.dataclass(frozen=True)
+class SimulationResult:
+    """The outcome of one run, as NumPy arrays.
+
+    Attributes:
+        model: model name.
+        variant: model variant (or "" where the model has none).
+        speed_mps: forward speed V, m/s.
+        ts: save times, s, shape (n_save,).
+        ys: states, shape (n_save, n_states); NaN past a failure.
+        state_names, state_units: names and units of the states.
+        outputs: derived outputs {name: (values, unit)}, e.g. the slip angle "alpha".
+        status: one of `STATUS_NAMES`; "ok" for a completed run.
+        message: the status in words.
+        t_end: time at which the solve stopped, s.
+        num_steps, num_accepted, num_rejected: solver step counts.
+        params: the parameter set used.
+        compile_s, run_s: wall times of compilation and of the run alone, s.
+    """
+
+    model: str
+    variant: str
+    speed_mps: float
+    ts: np.ndarray
+    ys: np.ndarray
+    state_names: tuple[str, ...]
+    state_units: tuple[str, ...]
+    outputs: dict
+    status: str
+    message: str
+    t_end: float
+    num_steps: int
+    num_accepted: int
+    num_rejected: int
+    params: Parameters
+    compile_s: float = float("nan")
+    run_s: float = float("nan")
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def t_failed(self) -> float:
+        return self.t_end
+
+    @property
+    def alpha(self) -> np.ndarray:
+        """Slip angle, rad (models with a tire state)."""
+        return self["alpha"]
+
+    def names(self) -> tuple[str, ...]:
+        return self.state_names + tuple(self.outputs)
+
+    def unit(self, name: str) -> str:
+        if name in self.state_names:
+            return self.state_units[self.state_names.index(name)]
+        return self.outputs[name][1]
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        if name in self.state_names:
+            return self.ys[:, self.state_names.index(name)]
+        if name in self.outputs:
+            return self.outputs[name][0]
+        raise KeyError(f"no state or output {name!r}; available: {self.names()}")
+
+    def peak(self, name: str = "psi", window: float | None = None) -> float:
+        """Largest |value| of `name` over the last `window` seconds (all of the run if None)."""
+        x = self[name]
+        mask = np.ones_like(self.ts, dtype=bool) if window is None else self.ts >= self.ts[-1] - window
+        return float(np.nanmax(np.abs(x[mask])))
+
+    def to_csv(self, path: str | Path) -> Path:
+        """Writes the time series: a header row `name [unit]`, then one row per save time."""
+        path = Path(path)
+        names = self.names()
+        with path.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            w.writerow(["t [s]"] + [f"{n} [{self.unit(n)}]" for n in names])
+            cols = np.column_stack([self.ts] + [self[n] for n in names])
+            for row in cols:
+                w.writerow([repr(float(v)) for v in row])
+        return path
+
+    def summary(self) -> str:
+        """One line: speed, status, steps, peak |psi| and timings."""
+        return (
+            f"{self.model}{'/' + self.variant if self.variant else ''}: V = {self.speed_mps:.4g} m/s "
+            f"({self.speed_mps * 3.6:.4g} km/h), t = {self.ts[0]:.4g}..{self.ts[-1]:.4g} s, "
+            f"status {self.status}, {self.num_steps} steps ({self.num_rejected} rejected), "
+            f"max|psi| = {self.peak('psi'):.4g} rad, final-second max|psi| = {self.peak('psi', 1.0):.4g} rad, "
+            f"compile {self.compile_s:.3g} s, run {self.run_s:.3g} s"
+        )
+
+
+def check_speed(V, name: str = "V") -> np.ndarray:
+    """Checks a speed (m/s, scalar or array): finite and >= 0."""
+    return check_arg(name, V, "nonnegative", "m/s")
+
+
+def check_tolerances(rtol, atol) -> None:
+    """Checks solver tolerances: 1e-14 <= rtol < 1 and atol > 0, both finite."""
+    try:
+        r = float(rtol)
+    except (TypeError, ValueError):
+        r = float("nan")
+    if not (1e-14 <= r < 1.0):
+        raise ArgumentError("rtol", rtol, "a number with 1e-14 <= rtol < 1")
+    try:
+        a = float(atol)
+    except (TypeError, ValueError):
+        a = float("nan")
+    if not (math.isfinite(a) and a > 0):
+        raise ArgumentError("atol", atol, "a finite number > 0")
+
+
+def save_grid(t_final: float, dt_save: float | None = None, n_save: int | None = None,
+              ts=None) -> np.ndarray:
+    """The save times: `ts` itself, or 0..t_final with step `dt_save` or `n_save` points."""
+    if ts is not None:
+        arr = np.asarray(ts, dtype=np.float64)
+        if arr.ndim != 1 or arr.size < 2 or not np.all(np.isfinite(arr)) or np.any(np.diff(arr) <= 0):
+            raise ArgumentError("ts", ts, "a 1-D array of at least 2 finite, strictly increasing times (s)")
+        if arr[0] < 0:
+            raise ArgumentError("ts", float(arr[0]), "times >= 0 s")
+        return arr
+    t_final = float(check_arg("t_final", t_final, "positive", "s"))
+    if n_save is not None:
+        if int(n_save) != n_save or n_save < 2:
+            raise ArgumentError("n_save", n_save, "an integer >= 2")
+        return np.linspace(0.0, t_final, int(n_save))
+    dt = 5e-4 if dt_save is None else float(check_arg("dt_save", dt_save, "positive", "s"))
+    if dt > t_final:
+        raise ArgumentError("dt_save", dt, f"a step <= t_final = {t_final} s")
+    n = int(round(t_final / dt)) + 1
+    return np.linspace(0.0, t_final, n)
+
+
+def simulate(
+    params: Parameters | None = None,
+    V: float = 100 / 3.6,
+    *,
+    model: GearModel | None = None,
+    runway: Runway | None = None,
+    t_final: float = 5.0,
+    dt_save: float | None = None,
+    n_save: int | None = None,
+    ts=None,
+    psi0: float = DEFAULT_PSI0,
+    y0=None,
+    rtol: float = DEFAULT_RTOL,
+    atol: float = DEFAULT_ATOL,
+    max_steps: int | None = None,
+    throw: bool = True,
+) -> SimulationResult:
+    """Simulates one run of a gear at constant forward speed.
+
+    Args:
+        params: parameter set (default: the model's defaults, Table 1 for `nlg5`).
+        V: forward speed, m/s (>= 0).
+        model: the gear model (default: `NLG5()`, the reference form).
+        runway: runway profile (default: flat).
+        t_final: final time, s (the run starts at 0).
+        dt_save: spacing of the save grid, s (default 0.5 ms).
+        n_save: number of save points instead of `dt_save`.
+        ts: explicit save times, s, instead of the two above.
+        psi0: initial displacement of the shimmy angle from equilibrium, rad.
+        y0: full initial state instead of `psi0` (shape (n_states,)).
+        rtol, atol: tolerances of the PID step-size controller.
+        max_steps: solver step limit (default grows with t_final).
+        throw: raise `SolverFailure` for a failed solve (default); if False, return
+            the result with its `status` set instead.
+
+    Returns:
+        `SimulationResult`.
+
+    Raises:
+        ArgumentError: for a bad speed, time grid, tolerance or initial state.
+        SolverFailure: for a failed solve when `throw` is True.
+    """
+    model = NLG5() if model is None else model
+    params = model.Params.defaults() if params is None else params
+    if not isinstance(params, model.Params):
+        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    if params.batch_shape != ():
+        raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set (use sweep() for batches)")
+    runway = FlatRunway() if runway is None else runway
+    V = float(check_speed(V))
+    check_tolerances(rtol, atol)
+    grid = save_grid(t_final, dt_save, n_save, ts)
+    if y0 is None:
+        psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+        y_init = model.initial_state(params, V, psi0)
+    else:
+        y_init = np.asarray(y0, dtype=np.float64)
+        if y_init.shape != (model.n_states,) or not np.all(np.isfinite(y_init)):
+            raise ArgumentError("y0", y0, f"{model.n_states} finite numbers ({', '.join(model.state_names)})")
+    if max_steps is None:
+        max_steps = default_max_steps(grid[-1] - grid[0], rtol)
+    elif int(max_steps) != max_steps or max_steps < 1:
+        raise ArgumentError("max_steps", max_steps, "an integer >= 1")
+
+    call_args = (model, params, jnp.asarray(V), runway, jnp.asarray(y_init), jnp.asarray(grid))
+    kw = dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol), max_steps=int(max_steps))
+    t0 = time.perf_counter()
+    compiled = _solve_jit.lower(*call_args, **kw).compile()
+    t1 = time.perf_counter()
+    out = jax.block_until_ready(compiled(*call_args, **kw))
+    t2 = time.perf_counter()
+
+    status = STATUS_NAMES[int(out.status)]
+    ys = np.asarray(out.ys)
+    result = SimulationResult(
+        model=model.name,
+        variant=getattr(model, "variant", ""),
+        speed_mps=V,
+        ts=grid,
+        ys=ys,
+        state_names=model.state_names,
+        state_units=model.state_units,
+        outputs={k: (np.asarray(v), u) for k, (v, u) in model.outputs(ys, params).items()},
+        status=status,
+        message=STATUS_MESSAGES[int(out.status)],
+        t_end=float(out.t_end),
+        num_steps=int(out.num_steps),
+        num_accepted=int(out.num_accepted),
+        num_rejected=int(out.num_rejected),
+        params=params,
+        compile_s=t1 - t0,
+        run_s=t2 - t1,
+    )
+    if throw and not result.ok:
+        raise SolverFailure(result)
+    return result

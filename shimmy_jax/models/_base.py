@@ -1,0 +1,86 @@
+"""The model interface every analysis in shimmy_jax depends on.
+
+A gear model supplies a diffrax vector field, a parameter set with units and
+defaults, the names and units of its states, and its straight-running
+equilibrium. Simulation, sweeps and stability analysis only ever call the
+members defined here, so a new model is one module with one subclass of
+`GearModel` and one registration line in `shimmy_jax/models/__init__.py`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._params import Parameters
+from .._runway import Runway
+
+__all__ = ["GearModel"]
+
+
+class GearModel(eqx.Module):
+    """Abstract gear model.
+
+    Class attributes a subclass sets:
+        name: registry name (used by `--model`).
+        state_names: names of the state components, in order.
+        state_units: SI unit of each state component.
+        Params: the `Parameters` subclass holding the model's parameters.
+        angle: the state that measures shimmy (amplitudes are taken on it).
+        bounds: physical bounds per state name; a run that leaves them is
+            stopped and reported as diverged.
+    """
+
+    name: ClassVar[str] = ""
+    state_names: ClassVar[tuple[str, ...]] = ()
+    state_units: ClassVar[tuple[str, ...]] = ()
+    Params: ClassVar[type[Parameters]] = Parameters
+    angle: ClassVar[str] = "psi"
+    bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2}
+
+    # ----- what a model must provide ---------------------------------------------------
+    def vector_field(self, t, y: Float[Array, " state"], args) -> Float[Array, " state"]:
+        """dy/dt with diffrax's signature; `args = (params, V, runway)`."""
+        raise NotImplementedError
+
+    def equilibrium(self, params: Parameters, V) -> Float[Array, " state"]:
+        """The straight-running equilibrium on a flat runway (zero unless overridden)."""
+        del params, V
+        return jnp.zeros(len(self.state_names), jnp.float64)
+
+    def outputs(self, ys: Float[Array, "... state"], params: Parameters) -> dict[str, tuple]:
+        """Derived outputs as {name: (values, unit)}; none unless overridden."""
+        del ys, params
+        return {}
+
+    # ----- shared behaviour ---------------------------------------------------------------
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    def index(self, name: str) -> int:
+        """Position of a state by name."""
+        try:
+            return self.state_names.index(name)
+        except ValueError:
+            raise KeyError(f"model '{self.name}' has no state {name!r}; states: {self.state_names}") from None
+
+    def initial_state(self, params: Parameters, V, psi0=1e-3) -> Float[Array, " state"]:
+        """The equilibrium with the shimmy angle displaced by `psi0` (rad)."""
+        y = self.equilibrium(params, V)
+        return y.at[self.index(self.angle)].add(psi0)
+
+    def rhs(self, t, y, params: Parameters, V, runway: Runway):
+        """The vector field with explicit arguments."""
+        return self.vector_field(t, y, (params, V, runway))
+
+    def out_of_bounds(self, y: Float[Array, " state"]) -> Float[Array, ""]:
+        """True where the state has left its physical bounds or is not finite."""
+        bad = jnp.any(~jnp.isfinite(y))
+        for key, limit in self.bounds.items():
+            bad = bad | (jnp.abs(y[self.index(key)]) > limit)
+        return bad

@@ -1,0 +1,188 @@
+"""The paper's five-DOF nose landing gear (model `nlg5`).
+
+Torsion psi, lateral bending delta, tire and strut axial motion x_t and x_s,
+and the stretched-string tire deflection lam, with gyroscopic coupling and a
+cubic tire law. The equations are the reference form of
+`docs/model-spec.md` (eqs. (5)-(9)); `variant="printed"` keeps the paper's
+printed tire-force sign and load dependence (spec items 3 and 4).
+
+Reference form, with g = (I_p / l_g)(V / R), theta = psi cos(tau),
+e_eff = e cos(tau) + (R + e sin(tau)) tan(tau), alpha = lam / sigma:
+
+    F_v = -K_t (x_t - q + A tau psi)           dynamic vertical tire force
+    C   = c1 + c2 (F_z + F_v - F_z0)           cornering coefficient (printed: c1 + c2 (F_z0 - F_z))
+    F_R = C alpha + c3 alpha^3                 lateral tire force
+
+    I_z psi''   = -C_psi psi' - K_psi psi - g x_t' + F_R (R tau + n) + F_v A tau
+    I_x delta'' = -C_delta delta' - K_delta delta - g x_t' + F_z e_eff sin(theta)
+                  + l_g F_R cos(theta) cos(tau)
+    M_u x_t''   = C_s (x_s' - x_t') - C_t (x_t' - q') + K_s (x_s - x_t) - K_t (x_t - q)
+                  + g psi' - K_t A tau psi
+    M_s x_s''   = -C_s (x_s' - x_t') - K_s (x_s - x_t)
+    lam'        = -(V / sigma) lam + V psi - a psi'
+
+(The printed variant flips the sign of both F_R terms.)
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import equinox as eqx
+import jax.numpy as jnp
+from jaxtyping import Array, Float
+
+from .._params import G_STANDARD, ParamInfo, Parameters
+from ._base import GearModel
+
+__all__ = ["NLG5", "NLG5Params", "VARIANTS"]
+
+VARIANTS = ("reference", "printed")
+
+_ANGLE = f"open:{-math.pi / 2}:{math.pi / 2}"
+
+
+class NLG5Params(Parameters):
+    """Parameters of the five-DOF nose gear: Table 1 of the paper plus the spec's assumptions.
+
+    All values SI. `I_y` is tabulated by the paper but used by no equation.
+    """
+
+    MODEL: ClassVar[str] = "nlg5"
+    INFO: ClassVar[dict[str, ParamInfo]] = {
+        "M_s": ParamInfo(750.0, "kg", "positive", "sprung mass"),
+        "M_u": ParamInfo(38.0, "kg", "positive", "unsprung mass (wheel and tire)"),
+        "e": ParamInfo(0.1, "m", "positive", "caster length"),
+        "tau": ParamInfo(0.08, "rad", _ANGLE, "caster angle"),
+        "A": ParamInfo(0.068, "m", "positive", "distance from wheel centre to strut"),
+        "l_g": ParamInfo(0.48, "m", "positive", "distance from wheel centre to hinge (the paper's B)"),
+        "K_psi": ParamInfo(100000.0, "N m/rad", "positive", "strut torsional stiffness"),
+        "C_psi": ParamInfo(45.0, "N m s/rad", "nonnegative", "strut torsional damping"),
+        "K_s": ParamInfo(31600.0, "N/m", "positive", "strut vertical stiffness"),
+        "C_s": ParamInfo(2300.0, "N s/m", "nonnegative", "strut vertical damping"),
+        "K_delta": ParamInfo(3240000.0, "N m/rad", "positive", "strut lateral bending stiffness"),
+        "C_delta": ParamInfo(1.0, "N m s/rad", "nonnegative", "strut lateral bending damping"),
+        "I_z": ParamInfo(1.0, "kg m^2", "positive", "moment of inertia about the strut (z) axis"),
+        "I_x": ParamInfo(1.0, "kg m^2", "positive", "moment of inertia about the x axis (bending)"),
+        "I_y": ParamInfo(1.0, "kg m^2", "positive", "moment of inertia about the y axis (unused)"),
+        "R": ParamInfo(0.36, "m", "positive", "wheel radius"),
+        "a": ParamInfo(0.1, "m", "positive", "half contact-patch length"),
+        "sigma": ParamInfo(0.3, "m", "positive", "tire relaxation length"),
+        "K_t": ParamInfo(260000.0, "N/m", "positive", "tire vertical stiffness"),
+        "C_t": ParamInfo(4066.0, "N s/m", "nonnegative", "tire vertical damping"),
+        "c1": ParamInfo(-30300.0, "N/rad", "real", "tire cornering coefficient"),
+        "c2": ParamInfo(-7.96, "1/rad", "real", "load dependence of the cornering coefficient"),
+        "c3": ParamInfo(3250000.0, "N/rad^3", "real", "cubic tire coefficient"),
+        "F_z0": ParamInfo(4700.0, "N", "positive", "nominal tire load"),
+        "F_z": ParamInfo(10000.0, "N", "nonnegative", "static vertical load (Table 1: 8000-12000)"),
+        "I_p": ParamInfo(1.0, "kg m^2", "positive", "polar moment of inertia of the wheel (assumed)"),
+        "n": ParamInfo(0.1, "m", "positive", "second part of the tire-force lever arm in (5) (assumed = e)"),
+    }
+
+    M_s: Array
+    M_u: Array
+    e: Array
+    tau: Array
+    A: Array
+    l_g: Array
+    K_psi: Array
+    C_psi: Array
+    K_s: Array
+    C_s: Array
+    K_delta: Array
+    C_delta: Array
+    I_z: Array
+    I_x: Array
+    I_y: Array
+    R: Array
+    a: Array
+    sigma: Array
+    K_t: Array
+    C_t: Array
+    c1: Array
+    c2: Array
+    c3: Array
+    F_z0: Array
+    F_z: Array
+    I_p: Array
+    n: Array
+
+    def with_load_rule(self, g: float = G_STANDARD):
+        """The paper's load rule: returns a copy with F_z = M_s g (g in m/s^2)."""
+        return type(self)(**{**{k: getattr(self, k) for k in self.keys()}, "F_z": self.M_s * g})
+
+
+def e_eff(p: NLG5Params) -> Float[Array, ""]:
+    """Effective caster length e cos(tau) + (R + e sin(tau)) tan(tau), m."""
+    return p.e * jnp.cos(p.tau) + (p.R + p.e * jnp.sin(p.tau)) * jnp.tan(p.tau)
+
+
+class NLG5(GearModel):
+    """The paper's five-DOF nose landing gear.
+
+    Args:
+        variant: "reference" (the spec's reading, default) or "printed" (the paper's
+            printed tire-force sign and cornering-coefficient load law).
+    """
+
+    name: ClassVar[str] = "nlg5"
+    state_names: ClassVar[tuple[str, ...]] = (
+        "psi", "dpsi", "delta", "ddelta", "x_t", "dx_t", "x_s", "dx_s", "lam",
+    )
+    state_units: ClassVar[tuple[str, ...]] = (
+        "rad", "rad/s", "rad", "rad/s", "m", "m/s", "m", "m/s", "m",
+    )
+    Params: ClassVar[type[Parameters]] = NLG5Params
+    angle: ClassVar[str] = "psi"
+    bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2, "delta": math.pi / 2}
+
+    variant: str = eqx.field(static=True, default="reference")
+
+    def __check_init__(self):
+        if self.variant not in VARIANTS:
+            from .._errors import ArgumentError
+
+            raise ArgumentError("variant", self.variant, " or ".join(VARIANTS))
+
+    def tire_force(self, p: NLG5Params, lam, psi, x_t, q):
+        """Lateral tire force F_R (N) and dynamic vertical force F_v (N)."""
+        alpha = lam / p.sigma
+        F_v = -p.K_t * (x_t - q + p.A * p.tau * psi)
+        if self.variant == "reference":
+            C = p.c1 + p.c2 * (p.F_z + F_v - p.F_z0)
+        else:
+            C = p.c1 + p.c2 * (p.F_z0 - p.F_z)
+        F_R = C * alpha + p.c3 * alpha**3
+        return F_R, F_v
+
+    def vector_field(self, t, y, args):
+        p, V, runway = args
+        psi, dpsi, delta, ddelta, x_t, dx_t, x_s, dx_s, lam = y
+        q, dq_dx = runway.profile(V * t)
+        dq = V * dq_dx
+        g = (p.I_p / p.l_g) * (V / p.R)
+        theta = psi * jnp.cos(p.tau)
+        F_R, F_v = self.tire_force(p, lam, psi, x_t, q)
+        s = 1.0 if self.variant == "reference" else -1.0  # sign of the tire-force terms
+
+        ddpsi = (
+            -p.C_psi * dpsi - p.K_psi * psi - g * dx_t
+            + s * F_R * (p.R * p.tau + p.n) + F_v * p.A * p.tau
+        ) / p.I_z
+        dddelta = (
+            -p.C_delta * ddelta - p.K_delta * delta - g * dx_t
+            + p.F_z * e_eff(p) * jnp.sin(theta)
+            + s * p.l_g * F_R * jnp.cos(theta) * jnp.cos(p.tau)
+        ) / p.I_x
+        ddx_t = (
+            p.C_s * (dx_s - dx_t) - p.C_t * (dx_t - dq) + p.K_s * (x_s - x_t)
+            - p.K_t * (x_t - q) + g * dpsi - p.K_t * p.A * p.tau * psi
+        ) / p.M_u
+        ddx_s = (-p.C_s * (dx_s - dx_t) - p.K_s * (x_s - x_t)) / p.M_s
+        dlam = -(V / p.sigma) * lam + V * psi - p.a * dpsi
+        return jnp.stack([dpsi, ddpsi, ddelta, dddelta, dx_t, ddx_t, dx_s, ddx_s, dlam])
+
+    def outputs(self, ys, params):
+        lam = ys[..., self.index("lam")]
+        return {"alpha": (lam / params.sigma, "rad")}
