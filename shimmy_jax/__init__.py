@@ -14,8 +14,8 @@ from ._errors import ParameterError as ParameterError
 from ._errors import ShimmyError as ShimmyError
 from ._errors import SolverFailure as SolverFailure
 from ._params import G_STANDARD as G_STANDARD
-from ._params import ParamInfo as ParamInfo
 from ._params import Parameters as Parameters
+from ._params import ParamInfo as ParamInfo
 from ._runway import FlatRunway as FlatRunway
 from ._runway import Runway as Runway
 from ._simulate import STATUS_NAMES as STATUS_NAMES

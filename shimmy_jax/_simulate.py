@@ -26,7 +26,7 @@ from jaxtyping import Array, Float, Int
 from ._errors import ArgumentError, SolverFailure
 from ._params import Parameters, check_arg
 from ._runway import FlatRunway, Runway
-from .models import GearModel, NLG5
+from .models import NLG5, GearModel
 
 __all__ = [
     "SimulationResult",

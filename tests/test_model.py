@@ -4,10 +4,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from reference_nlg5 import TABLE1, energy, rhs
 from scipy.integrate import solve_ivp
 
 import shimmy_jax as sj
-from reference_nlg5 import TABLE1, energy, rhs
 
 STANDARD = dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81)
 

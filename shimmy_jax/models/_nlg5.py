@@ -33,7 +33,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._params import G_STANDARD, ParamInfo, Parameters
+from .._params import G_STANDARD, Parameters, ParamInfo
 from ._base import GearModel
 
 __all__ = ["NLG5", "NLG5Params", "VARIANTS"]
