@@ -30,6 +30,10 @@ __all__ = ["ParamInfo", "Parameters", "G_STANDARD"]
 G_STANDARD = 9.81
 """Gravitational acceleration used by the paper's load rule F_z = M_s g, m/s^2."""
 
+MAX_MAGNITUDE = 1e15
+"""Largest accepted |value| of any parameter in SI units: no physical gear quantity comes near it,
+and larger values overflow float64 arithmetic in the equations (products of a few such terms)."""
+
 
 class ParamInfo(NamedTuple):
     """Metadata of one parameter.
@@ -49,12 +53,13 @@ class ParamInfo(NamedTuple):
 
 
 def _range_text(kind: str) -> str:
+    cap = f"|value| <= {MAX_MAGNITUDE:.0e}"
     if kind == "positive":
-        return "a finite number > 0"
+        return f"a finite number > 0 with {cap}"
     if kind == "nonnegative":
-        return "a finite number >= 0"
+        return f"a finite number >= 0 with {cap}"
     if kind == "real":
-        return "a finite number"
+        return f"a finite number with {cap}"
     if kind.startswith("open:"):
         _, lo, hi = kind.split(":")
         return f"a finite number with {float(lo):.6g} < value < {float(hi):.6g}"
@@ -101,6 +106,10 @@ def check_value(key: str, value: Any, kind: str, unit: str = "") -> np.ndarray:
     if bad_finite.any():
         bad = arr[bad_finite].flat[0] if arr.ndim else float(arr)
         raise ParameterError(key, float(bad), accepted, "not finite")
+    huge = np.abs(arr) > MAX_MAGNITUDE
+    if huge.any():
+        bad = arr[huge].flat[0] if arr.ndim else float(arr)
+        raise ParameterError(key, float(bad), accepted, "implausibly large")
     ok = _in_range(arr, kind)
     if not ok.all():
         bad = arr[~ok].flat[0] if arr.ndim else float(arr)
@@ -236,6 +245,9 @@ class Parameters(eqx.Module):
             data = tomllib.loads(text)
         except tomllib.TOMLDecodeError as exc:
             raise ParameterError("--params", str(path), "a valid TOML file", f"TOML error: {exc}") from None
+        if not data:
+            raise ParameterError("--params", str(path), "a TOML file with at least one parameter",
+                                 "the file holds no parameters (empty or truncated?)")
         return cls.from_toml_data(data, base=base, source=str(path))
 
     @classmethod

@@ -171,6 +171,28 @@ def solve(
 
 
 _solve_jit = eqx.filter_jit(solve)
+_COMPILED: dict = {}
+
+
+def _compiled_solve(args, kwargs):
+    """The compiled `solve` for these argument structures and shapes (compiled once, then reused).
+
+    Returns (executable, compile time in s; 0.0 when it came from the cache).
+    """
+    leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
+    key = (treedef, tuple((tuple(x.shape), str(x.dtype)) if hasattr(x, "dtype") else x for x in leaves))
+    try:
+        hit = _COMPILED.get(key)
+    except TypeError:  # an unhashable static leaf: compile without caching
+        hit, key = None, None
+    if hit is not None:
+        return hit, 0.0
+    t0 = time.perf_counter()
+    compiled = _solve_jit.lower(*args, **kwargs).compile()
+    elapsed = time.perf_counter() - t0
+    if key is not None:
+        _COMPILED[key] = compiled
+    return compiled, elapsed
 
 
 @dataclasses.dataclass(frozen=True)
@@ -190,7 +212,8 @@ class SimulationResult:
         t_end: time at which the solve stopped, s.
         num_steps, num_accepted, num_rejected: solver step counts.
         params: the parameter set used.
-        compile_s, run_s: wall times of compilation and of the run alone, s.
+        compile_s, run_s: wall times of compilation (0 when the compiled solver was reused from
+            an earlier call with the same shapes) and of the run alone, s.
     """
 
     model: str
@@ -377,8 +400,7 @@ def simulate(
 
     call_args = (model, params, jnp.asarray(V), runway, jnp.asarray(y_init), jnp.asarray(grid))
     kw = dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol), max_steps=int(max_steps))
-    t0 = time.perf_counter()
-    compiled = _solve_jit.lower(*call_args, **kw).compile()
+    compiled, compile_s = _compiled_solve(call_args, kw)
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*call_args, **kw))
     t2 = time.perf_counter()
@@ -401,7 +423,7 @@ def simulate(
         num_accepted=int(out.num_accepted),
         num_rejected=int(out.num_rejected),
         params=params,
-        compile_s=t1 - t0,
+        compile_s=compile_s,
         run_s=t2 - t1,
     )
     if throw and not result.ok:
