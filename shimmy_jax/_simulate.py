@@ -332,7 +332,8 @@ def simulate(
 
     Args:
         params: parameter set (default: the model's defaults, Table 1 for `nlg5`).
-        V: forward speed, m/s (>= 0).
+        V: forward speed, m/s (>= 0; > 0 for models whose `speed_kind` is "positive",
+            such as `somieski` and `thota7`).
         model: the gear model (default: `NLG5()`, the reference form).
         runway: runway profile (default: flat).
         t_final: final time, s (the run starts at 0).
@@ -360,7 +361,7 @@ def simulate(
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set (use sweep() for batches)")
     runway = FlatRunway() if runway is None else runway
-    V = float(check_speed(V))
+    V = float(model.check_speed(V))  # V >= 0, or V > 0 for models that divide by V
     check_tolerances(rtol, atol)
     grid = save_grid(t_final, dt_save, n_save, ts)
     if y0 is None:

@@ -16,7 +16,8 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
-from .._params import Parameters
+from .._errors import ArgumentError
+from .._params import Parameters, check_arg
 from .._runway import Runway
 
 __all__ = ["GearModel"]
@@ -33,6 +34,9 @@ class GearModel(eqx.Module):
         angle: the state that measures shimmy (amplitudes are taken on it).
         bounds: physical bounds per state name; a run that leaves them is
             stopped and reported as diverged.
+        speed_kind: the speeds the model accepts, as a `ParamInfo` kind:
+            "nonnegative" (V >= 0, the default) or "positive" (V > 0, for models
+            whose equations divide by V). `check_speed` enforces it.
     """
 
     name: ClassVar[str] = ""
@@ -41,6 +45,7 @@ class GearModel(eqx.Module):
     Params: ClassVar[type[Parameters]] = Parameters
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2}
+    speed_kind: ClassVar[str] = "nonnegative"
 
     # ----- what a model must provide ---------------------------------------------------
     def vector_field(self, t, y: Float[Array, " state"], args) -> Float[Array, " state"]:
@@ -58,6 +63,25 @@ class GearModel(eqx.Module):
         return {}
 
     # ----- shared behaviour ---------------------------------------------------------------
+    def check_speed(self, V, name: str = "V"):
+        """Checks forward speed(s) eagerly against `speed_kind`.
+
+        Args:
+            V: forward speed, m/s (scalar or array; every element is checked).
+            name: the argument name to report.
+
+        Returns:
+            `V` as a float64 NumPy array.
+
+        Raises:
+            ArgumentError: naming the argument, the value, the accepted range and the model.
+        """
+        try:
+            return check_arg(name, V, self.speed_kind, "m/s")
+        except ArgumentError as exc:
+            raise ArgumentError(exc.key, exc.value, f"{exc.accepted} for model '{self.name}'",
+                                exc.reason) from None
+
     @property
     def n_states(self) -> int:
         return len(self.state_names)
