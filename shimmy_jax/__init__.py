@@ -27,6 +27,10 @@ from .models import MODELS as MODELS
 from .models import NLG5 as NLG5
 from .models import GearModel as GearModel
 from .models import NLG5Params as NLG5Params
+from .models import Somieski as Somieski
+from .models import SomieskiParams as SomieskiParams
+from .models import Thota7 as Thota7
+from .models import Thota7Params as Thota7Params
 from .models import get_model as get_model
 
 __version__ = "0.1.0"
