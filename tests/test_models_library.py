@@ -244,6 +244,25 @@ def test_t7_equilibrium_batches_and_differentiates():
     assert float(g_F) == pytest.approx(fd, rel=1e-6)
 
 
+def test_t7_gradient_through_equilibrium_and_solve_matches_finite_differences():
+    # d/dF_z of a short run's mean psi^2: the load enters through beta_0 (optimistix's implicit
+    # adjoint) and through the vector field (diffrax's adjoint).
+    model, base = sj.Thota7(), sj.Thota7Params.defaults()
+    ts = jnp.linspace(0.0, 0.2, 21)
+
+    def loss(F_z):
+        p = sj.Thota7Params(**{**{k: getattr(base, k) for k in base.keys()}, "F_z": F_z})
+        out = sj.solve(model, p, 20.0, sj.FlatRunway(), model.initial_state(p, 20.0, 1e-3), ts,
+                       rtol=1e-10, atol=1e-13, max_steps=4096)
+        return jnp.mean(out.ys[:, 0] ** 2)
+
+    value_and_grad = jax.jit(jax.value_and_grad(loss))
+    _, g = value_and_grad(60e3)
+    h = 5.0
+    fd = (value_and_grad(60e3 + h)[0] - value_and_grad(60e3 - h)[0]) / (2 * h)
+    assert float(g) == pytest.approx(float(fd), rel=1e-5)
+
+
 # ----- eigenvalues: the doc's sanity figures -----------------------------------------------------
 def test_t7_sanity_figures_at_60kN():
     p = {**T7_DOC, "_f": np_thota7}
