@@ -331,6 +331,16 @@ def test_nonpositive_speed_is_refused(model, V):
     assert float(sj.NLG5().check_speed(0.0)) == 0.0
 
 
+def test_t7_refuses_a_load_above_the_strut_buckling_load(tmp_path, capsys):
+    # F_z L = 150 kN m with the defaults: k_beta must exceed it for a unique beta_0.
+    with pytest.raises(sj.ParameterError, match=r"k_beta = 150000.0 .*k_beta > F_z L = 150000 N m/rad"):
+        sj.simulate(sj.Thota7Params.defaults().replace(k_beta=1.5e5), 10.0, model=sj.Thota7(), t_final=0.1)
+    sj.Thota7().check_params(sj.Thota7Params.defaults().replace(k_beta=1.5001e5))  # just below: accepted
+    rc = main(["simulate", "--model", "thota7", "--set", "F_z=2e6", "--out", str(tmp_path / "x")])
+    err = capsys.readouterr().err
+    assert rc == 2 and "k_beta = 3000000.0" in err and "5e+06" in err and "Traceback" not in err
+
+
 # ----- command line and parameter files ---------------------------------------------------------
 @pytest.mark.parametrize("name", ["somieski", "thota7"])
 def test_cli_simulate_with_model(tmp_path, capsys, name):

@@ -62,6 +62,18 @@ class GearModel(eqx.Module):
         del ys, params
         return {}
 
+    def check_params(self, params: Parameters) -> None:
+        """Eager checks that involve several parameters together (none unless overridden).
+
+        Each value is range-checked on its own when it enters a `Parameters` set; a model
+        overrides this for conditions between values (e.g. a load below a buckling load).
+        Called by `simulate` on concrete values, never inside `jit`.
+
+        Raises:
+            ParameterError: naming the key, the value and the accepted range.
+        """
+        del params
+
     # ----- shared behaviour ---------------------------------------------------------------
     def check_speed(self, V, name: str = "V"):
         """Checks forward speed(s) eagerly against `speed_kind`.

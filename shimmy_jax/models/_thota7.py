@@ -36,9 +36,11 @@ import math
 from typing import ClassVar
 
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Float
 
+from .._errors import ParameterError
 from .._params import Parameters, ParamInfo
 from ._base import GearModel
 from ._tire import aligning_shape, side_force, slip_angle
@@ -175,6 +177,27 @@ class Thota7(GearModel):
             + p.L * jnp.cos(delta) * ddelta
         )
         return jnp.stack([dpsi, ddpsi, ddelta, dddelta, dbeta, ddbeta, dlam])
+
+    def check_params(self, params):
+        """Refuses a load at or above the strut's buckling load, F_z L >= k_beta.
+
+        Below it, `k_beta beta_0 = F_z L sin(r + beta_0)` has one root; at or above it the
+        strut buckles and straight running has no unique equilibrium.
+
+        Raises:
+            ParameterError: naming k_beta, its value and the accepted range.
+        """
+        F_z, L, k_beta = (np.asarray(getattr(params, k)) for k in ("F_z", "L", "k_beta"))
+        buckling = np.broadcast_to(F_z * L, np.broadcast_shapes(F_z.shape, L.shape, k_beta.shape))
+        k_beta = np.broadcast_to(k_beta, buckling.shape)
+        bad = k_beta <= buckling
+        if np.any(bad):
+            i = np.argmax(bad.ravel())
+            raise ParameterError(
+                "k_beta", float(k_beta.ravel()[i]),
+                f"k_beta > F_z L = {float(buckling.ravel()[i]):.6g} N m/rad (unit N m/rad)",
+                "the strut buckles under this load: straight running has no unique equilibrium",
+            )
 
     def equilibrium(self, params, V):
         """Straight running: beta = beta_0, every other state 0 (exact; independent of V)."""
