@@ -126,9 +126,13 @@ def bisect_crossing(f, p, lo, hi, tol=1e-6):
     return 0.5 * (lo + hi)
 
 
-def t7_crossings(p):
-    """(bending loss, torsional onset, torsional end) of T7 or T5 at the doc's load, m/s."""
-    return tuple(bisect_crossing(p["_f"], p, lo, hi) for lo, hi in ((0.5, 5.0), (5.0, 30.0), (30.0, 100.0)))
+def t7_crossings(f, p):
+    """Speeds (m/s) where T7 (f = np_thota7) or the five-state model (np_five_state) change stability.
+
+    Returns (bending mode stable above, torsional shimmy starts, torsional shimmy ends), each
+    bracketed by the doc's sanity figures (about 1.4, 9.8 and 56 m/s at 60 kN).
+    """
+    return tuple(bisect_crossing(f, p, lo, hi) for lo, hi in ((0.5, 5.0), (5.0, 30.0), (30.0, 100.0)))
 
 
 # ----- helpers on the package side -------------------------------------------------------------
@@ -265,8 +269,8 @@ def test_t7_gradient_through_equilibrium_and_solve_matches_finite_differences():
 
 # ----- eigenvalues: the doc's sanity figures -----------------------------------------------------
 def test_t7_sanity_figures_at_60kN():
-    p = {**T7_DOC, "_f": np_thota7}
-    v_bend, v_on, v_off = t7_crossings(p)
+    p = T7_DOC
+    v_bend, v_on, v_off = t7_crossings(np_thota7, p)
     assert abs(v_bend - 1.4) < 0.1 and abs(v_on - 9.8) < 0.1 and abs(v_off - 56.0) < 1.0
     # Unstable below v_bend, stable between, unstable in (v_on, v_off), stable above.
     for V, sign in ((0.9 * v_bend, 1), (1.1 * v_bend, -1), (0.95 * v_on, -1), (20.0, 1), (1.05 * v_off, -1)):
@@ -287,9 +291,9 @@ def test_t7_sanity_figures_at_60kN():
 
 
 def test_t7_with_stiff_strut_approaches_the_five_state_model():
-    t5 = t7_crossings({**T7_DOC, "_f": np_five_state})
-    stiff = t7_crossings({**T7_DOC, "k_beta": 1e12, "_f": np_thota7})
-    default = t7_crossings({**T7_DOC, "_f": np_thota7})
+    t5 = t7_crossings(np_five_state, T7_DOC)
+    stiff = t7_crossings(np_thota7, {**T7_DOC, "k_beta": 1e12})
+    default = t7_crossings(np_thota7, T7_DOC)
     # The strut's bending (beta_0 = 3.7e-8 rad at k_beta = 1e12) is the only difference left.
     np.testing.assert_allclose(stiff, t5, rtol=1e-5)
     # ... while the default strut (beta_0 = 0.0128 rad) moves the torsional band visibly.
