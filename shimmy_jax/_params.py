@@ -97,11 +97,13 @@ def check_value(key: str, value: Any, kind: str, unit: str = "") -> np.ndarray:
     if isinstance(value, (bool, np.bool_)) or isinstance(value, (str, bytes)):
         raise ParameterError(key, value, accepted, "not a number")
     try:
-        arr = np.asarray(value, dtype=np.float64)
+        raw = np.asarray(value)
     except (TypeError, ValueError):
         raise ParameterError(key, value, accepted, "not a number") from None
-    if arr.dtype == object or arr.size == 0:
+    # Only real numbers: no strings (even numeric ones), booleans, objects or empty arrays.
+    if raw.dtype.kind not in "iuf" or raw.size == 0:
         raise ParameterError(key, value, accepted, "not a number")
+    arr = raw.astype(np.float64)
     bad_finite = ~np.isfinite(arr)
     if bad_finite.any():
         bad = arr[bad_finite].flat[0] if arr.ndim else float(arr)
