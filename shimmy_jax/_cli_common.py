@@ -23,8 +23,10 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
                    help="apply the paper's load rule F_z = M_s g (g = 9.81 m/s^2) after --params and --set")
 
 
-def add_out_options(p: argparse.ArgumentParser, default: str) -> None:
-    p.add_argument("--out", metavar="DIR", default=default, help=f"output directory (default: {default})")
+def add_out_options(p: argparse.ArgumentParser, default: str | None) -> None:
+    """--out DIR (optional where default is None) and --force."""
+    text = f"output directory (default: {default})" if default else "output directory (default: none, print only)"
+    p.add_argument("--out", metavar="DIR", default=default, help=text)
     p.add_argument("--force", action="store_true", help="overwrite files that already exist in DIR")
 
 

@@ -1,0 +1,82 @@
+"""`shimmy-jax cycles`: limit cycles, their continuation in speed, the bifurcation diagram."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
+from ._errors import ShimmyError
+
+__all__ = ["register"]
+
+
+def _cmd_cycles(args) -> int:
+    from ._cycles import continue_cycles
+    from ._plot_cycles import plot_bifurcation
+    from ._plotting import save_figure
+    from ._stability import check_speed_range, critical_speeds
+
+    model, params = load_model_and_params(args)
+    v_min, v_max = check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
+    files = ["bifurcation.png", "cycles.csv", "cycles.json"]
+    out = prepare_out(args.out, files, args.force) if args.out else None
+    report = critical_speeds(model, params, v_min, v_max).report()
+    hopf = [(c["speed_mps"], 1.0 / c["frequency_hz"]) for c in report.crossings if c["frequency_hz"] > 0]
+    branches, notes = [], []
+    for lo, hi in report.unstable_intervals_mps:
+        start = 0.5 * (lo + hi)
+        try:
+            br = continue_cycles(params, start, model=model, v_min=v_min, v_max=v_max, max_points=args.max_points)
+        except ShimmyError as exc:
+            notes.append(f"no cycle branch found from {start:.4g} m/s: {exc}")
+            continue
+        branches.append(br)
+        notes.append(f"branch from {br.values[0]:.6g} to {br.values[-1]:.6g} m/s, {len(br.cycles)} cycles, "
+                     f"peak amplitude {np.max(br.amplitude_rad):.5g} rad, "
+                     f"{'all stable' if br.stable.all() else 'with unstable parts'}; ends: {'; '.join(br.end_reasons)}")
+    result = {"hopf_speeds_mps": [h[0] for h in hopf], "branches": [b.to_json() for b in branches]}
+    if out is not None:
+        fig = plot_bifurcation(branches, hopf, v_min, v_max, report.unstable_intervals_mps,
+                               title=f"{model.name}: limit cycles and straight running")
+        save_figure(fig, out / "bifurcation.png")
+        with (out / "cycles.csv").open("w", encoding="utf-8") as fh:
+            fh.write("branch,speed [m/s],amplitude [rad],period [s],stable\n")
+            for i, b in enumerate(branches):
+                for v, a, t, s in zip(b.values, b.amplitude_rad, b.period_s, b.stable):
+                    fh.write(f"{i},{v!r},{a!r},{t!r},{int(s)}\n")
+        (out / "cycles.json").write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(result))
+    else:
+        print(f"Hopf speeds: {', '.join(f'{h[0]:.6g} m/s' for h in hopf) or 'none in range'}")
+        for line in notes:
+            print(line)
+        if not report.unstable_intervals_mps:
+            print(f"straight running is stable over {v_min:g}-{v_max:g} m/s: no Hopf point, no shimmy cycle "
+                  "branch to follow")
+        if out is not None:
+            print(f"wrote {out}/")
+    if any(n.startswith("no cycle branch") for n in notes):
+        print("shimmy-jax cycles: some branches could not be started (see above)", file=sys.stderr)
+        return 1
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "cycles", help="shimmy limit cycles by shooting, continued in speed (bifurcation diagram)",
+        description="Find the Hopf points of straight running in [--v-min, --v-max] (m/s), start a shimmy "
+        "limit cycle inside each unstable band from a time simulation, converge it by shooting (Newton on the "
+        "return map) and follow its branch in speed by pseudo-arclength continuation to the Hopf points. "
+        "Amplitudes are the largest |psi - psi_eq| on the cycle, rad; periods in s.",
+    )
+    add_model_options(p)
+    p.add_argument("--v-min", type=float, default=0.5, help="lowest speed, m/s (default: 0.5)")
+    p.add_argument("--v-max", type=float, default=90.0, help="highest speed, m/s (default: 90)")
+    p.add_argument("--max-points", type=int, default=200, help="cycles per branch at most (default: 200)")
+    p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
+    add_out_options(p, None)
+    p.set_defaults(func=_cmd_cycles)
