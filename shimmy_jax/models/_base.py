@@ -33,6 +33,9 @@ class GearModel(eqx.Module):
         angle: the state that measures shimmy (amplitudes are taken on it).
         bounds: physical bounds per state name; a run that leaves them is
             stopped and reported as diverged.
+        mode_names: name of the vibration mode dominated by a state, by state
+            name (e.g. {"psi": "torsion"}); a state not listed names its mode
+            itself. Used by the stability analysis to label eigenvalues.
     """
 
     name: ClassVar[str] = ""
@@ -41,6 +44,7 @@ class GearModel(eqx.Module):
     Params: ClassVar[type[Parameters]] = Parameters
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2}
+    mode_names: ClassVar[dict[str, str]] = {}
 
     # ----- what a model must provide ---------------------------------------------------
     def vector_field(self, t, y: Float[Array, " state"], args) -> Float[Array, " state"]:

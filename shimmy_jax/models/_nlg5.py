@@ -136,6 +136,9 @@ class NLG5(GearModel):
     Params: ClassVar[type[Parameters]] = NLG5Params
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2, "delta": math.pi / 2}
+    mode_names: ClassVar[dict[str, str]] = {
+        "psi": "torsion", "delta": "bending", "x_t": "tire axial", "x_s": "strut axial", "lam": "tire lag",
+    }
 
     variant: str = eqx.field(static=True, default="reference")
 
