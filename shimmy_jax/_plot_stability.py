@@ -71,7 +71,8 @@ def plot_root_locus(locus: dict, report=None, title: str | None = None):
             for ax in (ax_re, ax_f):
                 ax.axvline(c["speed_mps"], color="k", ls="--", lw=0.8)
             ax_re.annotate(f"V = {c['speed_mps']:.4f} m/s\n{c['mode']} becomes {c['direction']}",
-                           (c["speed_mps"], 0.0), textcoords="offset points", xytext=(4, -28), fontsize=8)
+                           (c["speed_mps"], 0.0), textcoords="offset points", xytext=(4, -28), fontsize=8,
+                           bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
     for ax in (ax_re, ax_f):
         ax.grid(alpha=0.3)
         ax.legend(loc="best", fontsize=8, markerscale=4)

@@ -303,7 +303,7 @@ def test_growth_rate_matches_real_part(standard, V):
     rate = float(m.eigenvalues[0].real)
     assert rate > 1.0  # inside the band, away from its edges
     assert abs(run["psi"]).max() < 1e-3  # small amplitude: the cubic tire term is negligible
-    assert _envelope_rate(run, 0.5) == pytest.approx(rate, rel=0.02)
+    assert _envelope_rate(run, 0.5) == pytest.approx(rate, rel=1e-3)  # measured: 5e-5
 
 
 @pytest.mark.parametrize("V", [4.0, pytest.param(75.0, marks=pytest.mark.slow)])
