@@ -37,6 +37,9 @@ class GearModel(eqx.Module):
         speed_kind: the speeds the model accepts, as a `ParamInfo` kind:
             "nonnegative" (V >= 0, the default) or "positive" (V > 0, for models
             whose equations divide by V). `check_speed` enforces it.
+        mode_names: name of the vibration mode dominated by a state, by state
+            name (e.g. {"psi": "torsion"}); a state not listed names its mode
+            itself. Used by the stability analysis to label eigenvalues.
     """
 
     name: ClassVar[str] = ""
@@ -46,6 +49,7 @@ class GearModel(eqx.Module):
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2}
     speed_kind: ClassVar[str] = "nonnegative"
+    mode_names: ClassVar[dict[str, str]] = {}
 
     # ----- what a model must provide ---------------------------------------------------
     def vector_field(self, t, y: Float[Array, " state"], args) -> Float[Array, " state"]:
