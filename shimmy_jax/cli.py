@@ -11,6 +11,7 @@ import argparse
 import json
 import sys
 
+from . import _cli_sweep
 from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
 from ._errors import ShimmyError
 
@@ -89,6 +90,7 @@ def _register_params(sub) -> None:
 COMMANDS = [
     _register_simulate,
     _register_params,
+    _cli_sweep.register,
 ]
 
 

@@ -1,0 +1,145 @@
+"""`shimmy-jax sweep`: steady shimmy amplitude over a range of speeds and runway realisations."""
+
+from __future__ import annotations
+
+import csv
+import json
+import shutil
+import sys
+
+from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
+from ._errors import ArgumentError
+from ._params import parse_number
+
+__all__ = ["register"]
+
+FILES = ["amplitudes.csv", "sweep.json", "amplitude_vs_speed.png", "params.toml"]
+CHUNK_DIR = "chunks"
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sweep", help="steady shimmy amplitude against speed (batched, resumable)",
+        description="Run the gear at n-v speeds from v-min to v-max (m/s) on a flat, rough (random, "
+        "--realisations profiles from --seed) or measured runway, and write amplitudes.csv (one row per "
+        "speed and realisation), sweep.json (amplitudes [speed][realisation], status, timing, settings), "
+        "amplitude_vs_speed.png (mean and spread over realisations) and params.toml to DIR. Finished "
+        "chunks are kept in DIR/chunks: rerunning the same command after an interruption resumes there.")
+    add_model_options(p)
+    g = p.add_argument_group("speeds and runway")
+    g.add_argument("--v-min", default="0.5", help="lowest speed in m/s (default: 0.5)")
+    g.add_argument("--v-max", default="80", help="highest speed in m/s (default: 80)")
+    g.add_argument("--n-v", type=int, default=1000, help="number of speeds, evenly spaced (default: 1000)")
+    g.add_argument("--runway", default="flat", choices=("flat", "rough", "measured"),
+                   help="flat; rough (random, the paper's PSD); measured (--profile CSV). Default: flat")
+    g.add_argument("--profile", metavar="CSV", help="measured runway: CSV of distance (m), height (m)")
+    g.add_argument("--realisations", type=int, default=None,
+                   help="random runway profiles per speed (default: 16 for rough, 1 otherwise)")
+    g.add_argument("--seed", type=int, default=0, help="PRNG seed of the random runway (default: 0)")
+    g.add_argument("--sigma-r", default="0.032", help="RMS roughness height in m (default: 0.032, 'very poor')")
+    g.add_argument("--alpha-r", default="0.127", help="roughness index in rad/m (default: 0.127)")
+    g.add_argument("--n-harmonics", type=int, default=128, help="harmonics of the random profile (default: 128)")
+    s = p.add_argument_group("solver")
+    s.add_argument("--t-final", default="3", help="length of each run in s (default: 3)")
+    s.add_argument("--window", default="1", help="final window for the amplitude in s (default: 1)")
+    s.add_argument("--psi0", default="0.001", help="initial torsion angle offset in rad (default: 0.001)")
+    s.add_argument("--rtol", default="1e-6", help="relative tolerance (default: 1e-6)")
+    s.add_argument("--atol", default="1e-9", help="absolute tolerance (default: 1e-9)")
+    s.add_argument("--strategy", default=None, choices=("lockstep", "vmap"),
+                   help="batching: one shared step (lockstep, default) or independent steps (vmap)")
+    s.add_argument("--chunk-size", type=int, default=None, help="lanes per chunk (default: up to 1024)")
+    add_out_options(p, "results/sweep")
+    p.add_argument("--json", action="store_true", help="print the result as one JSON object (nothing else on stdout)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.set_defaults(func=_cmd_sweep)
+
+
+def _runway(args):
+    from ._runway import FlatRunway, MeasuredRunway, RoughRunway
+
+    if args.profile and args.runway != "measured":
+        raise ArgumentError("--profile", args.profile, "only with --runway measured")
+    if args.runway == "flat":
+        return FlatRunway()
+    if args.runway == "measured":
+        if not args.profile:
+            raise ArgumentError("--profile", None, "a CSV file of distance,height with --runway measured")
+        return MeasuredRunway.from_csv(args.profile)
+    return RoughRunway(sigma_r=parse_number("--sigma-r", args.sigma_r, "positive", "m"),
+                       alpha_r=parse_number("--alpha-r", args.alpha_r, "positive", "rad/m"),
+                       n_harmonics=args.n_harmonics)
+
+
+def _cmd_sweep(args) -> int:
+    import numpy as np
+
+    from ._plot_sweep import plot_amplitude_vs_speed
+    from ._plotting import save_figure
+    from ._simulate import STATUS_NAMES
+    from ._sweep import DEFAULT_STRATEGY, sweep
+
+    model, params = load_model_and_params(args)
+    v_min = parse_number("--v-min", args.v_min, "nonnegative", "m/s")
+    v_max = parse_number("--v-max", args.v_max, "nonnegative", "m/s")
+    if v_max < v_min:
+        raise ArgumentError("--v-max", v_max, f"a speed >= --v-min = {v_min} m/s")
+    if args.n_v < 1 or (args.n_v > 1 and v_max == v_min):
+        raise ArgumentError("--n-v", args.n_v, "an integer >= 1 (1 when --v-min equals --v-max)")
+    runway = _runway(args)
+    realisations = args.realisations if args.realisations is not None else (16 if args.runway == "rough" else 1)
+    t_final = parse_number("--t-final", args.t_final, "positive", "s")
+    window = parse_number("--window", args.window, "positive", "s")
+    psi0 = parse_number("--psi0", args.psi0, "real", "rad")
+    rtol = parse_number("--rtol", args.rtol, "positive")
+    atol = parse_number("--atol", args.atol, "positive")
+    out = prepare_out(args.out, FILES, args.force)
+    chunks = out / CHUNK_DIR
+    if args.force and chunks.exists():
+        shutil.rmtree(chunks)  # --force starts over instead of resuming
+
+    speeds = np.linspace(v_min, v_max, args.n_v)
+    try:
+        result = sweep(params, speeds, runway, realisations, model=model, seed=args.seed, t_final=t_final,
+                       window=window, psi0=psi0, rtol=rtol, atol=atol,
+                       strategy=args.strategy or DEFAULT_STRATEGY, chunk_size=args.chunk_size,
+                       out_dir=chunks, progress=not args.no_progress)
+    except ArgumentError as exc:
+        # Name the command-line options rather than the Python arguments.
+        if exc.key == "out_dir":
+            raise ArgumentError("--out", args.out, exc.accepted + "; or add --force to start over",
+                                exc.reason) from None
+        raise
+
+    with (out / "amplitudes.csv").open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["speed [m/s]", "speed [km/h]", "realisation", "amplitude [rad]", "smooth amplitude [rad]",
+                    "status", "t_end [s]", "steps"])
+        for i, V in enumerate(result.speeds_mps):
+            for r in range(result.amplitude_rad.shape[1]):
+                w.writerow([repr(float(V)), repr(float(V) * 3.6), r, repr(float(result.amplitude_rad[i, r])),
+                            repr(float(result.smooth_amplitude_rad[i, r])), STATUS_NAMES[result.status[i, r]],
+                            repr(float(result.t_end_s[i, r])), int(result.num_steps[i, r])])
+    data = result.to_json_dict()
+    full = dict(data, smooth_amplitude_rad=_none_nan(result.smooth_amplitude_rad.tolist()),
+                settings=result.settings,
+                failures=[{"index": list(i), "status": s, "t_end_s": t} for i, s, t in result.failures()])
+    (out / "sweep.json").write_text(json.dumps(full, indent=1) + "\n", encoding="utf-8")
+    save_figure(plot_amplitude_vs_speed(result), out / "amplitude_vs_speed.png")
+    params.write_toml(out / "params.toml")
+    if args.json:
+        sys.stdout.write(json.dumps(data) + "\n")
+    else:
+        print(result.summary() + f"; wrote {out}/")
+    n_fail = len(result.failures())
+    if n_fail:
+        print(f"shimmy-jax sweep: {n_fail} of {result.status.size} runs failed (status per run in "
+              f"{out / 'amplitudes.csv'})", file=sys.stderr)
+    return 0
+
+
+def _none_nan(obj):
+    import math
+
+    if isinstance(obj, list):
+        return [_none_nan(o) for o in obj]
+    return None if isinstance(obj, float) and not math.isfinite(obj) else obj

@@ -1,0 +1,653 @@
+"""Batched sweeps: speeds x runway realisations x parameter sets in one jitted solve.
+
+`sweep` flattens the product of speeds, runway realisations and parameter sets
+into *lanes*, cuts the lanes into chunks of one fixed size (the last one padded),
+compiles the chunk solve once and runs every chunk through the same executable.
+Each lane saves only its shimmy angle on a fixed grid inside the final window,
+so memory is (lanes x window samples) and never grows with the number of solver
+steps. The amplitude is taken relative to `model.equilibrium(params, V)` on
+`model.angle`.
+
+Two batching strategies:
+
+* ``"lockstep"``: the chunk is one ODE state of shape (lanes, n_states), with one
+  shared step size controlled by the worst lane (error norm: the maximum over lanes
+  of each lane's RMS error). Lanes that leave their bounds are frozen (their vector
+  field is set to zero) and reported as diverged; a clock state per lane records
+  where they stopped.
+* ``"vmap"``: `jax.vmap` of independent adaptive solves; each lane has its own
+  step size and stops on its own divergence event.
+
+Lanes are spread over all JAX devices with `jax.sharding` (the chunk axis is
+sharded over a one-dimensional mesh). Each finished chunk can be written to an
+output directory, so an interrupted sweep resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import tempfile
+import time
+from pathlib import Path
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from tqdm.auto import tqdm
+
+from ._errors import ArgumentError
+from ._metrics import smooth_amplitude, steady_amplitude, window_grid
+from ._params import Parameters, check_arg
+from ._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
+from ._simulate import STATUS_NAMES, _status_code, check_tolerances
+from .models import NLG5, GearModel
+
+__all__ = ["SweepResult", "sweep", "STRATEGIES", "DEFAULT_STRATEGY"]
+
+STRATEGIES = ("lockstep", "vmap")
+DEFAULT_STRATEGY = "lockstep"
+"""The faster strategy on the benchmark's standard sweep (see docs/performance.md)."""
+
+DEFAULT_CHUNK = 1024
+FORMAT_VERSION = 1
+
+
+# ----- the jitted chunk solves ----------------------------------------------------------------------
+_SOLVER = diffrax.Dopri5(scan_kind="lax")
+def _ode_parts(model: GearModel, params, V, psi0):
+    i = model.index(model.angle)
+    y0 = model.initial_state(params, V, psi0)
+    eq = model.equilibrium(params, V)[i]
+    return i, y0, eq
+
+
+def _lane_vmap(model, params, V, runway, build, ts, psi0, rtol, atol, max_steps):
+    """One lane, its own adaptive step; stops at its own divergence event."""
+    i, y0, eq = _ode_parts(model, params, V, psi0)
+    runway = build(runway)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(model.vector_field),
+        _SOLVER,
+        t0=jnp.zeros((), jnp.float64),
+        t1=ts[-1],
+        dt0=None,
+        y0=y0,
+        args=(params, V, runway),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, y, a: y[i]),
+                                    diffrax.SubSaveAt(t1=True, fn=lambda t, y, a: t)]),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        max_steps=max_steps,
+        event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)),
+        throw=False,
+    )
+    t_end = sol.ts[1][-1]
+    x = jnp.where(ts <= t_end, sol.ys[0], jnp.nan)
+    status = _status_code(sol.result, x)
+    return x, eq, t_end, status, sol.stats["num_steps"], sol.stats["num_rejected_steps"]
+
+
+def _chunk_vmap(model, params, params_axis, V, runway, runway_axis, build, ts, psi0, rtol, atol, max_steps):
+    fn = jax.vmap(lambda p, v, rw: _lane_vmap(model, p, v, rw, build, ts, psi0, rtol, atol, max_steps),
+                  in_axes=(params_axis, 0, runway_axis))
+    return fn(params, V, runway)
+
+
+def _lane_max_norm(err):
+    """Error norm of the stacked system: the largest of the lanes' RMS norms.
+
+    Each lane then meets its own tolerance exactly as in an independent solve. A
+    lane whose error is not finite (it blew up within the step) is left out, so it
+    cannot stall the batch; it is frozen and reported afterwards.
+    """
+    e = err[0]  # (n_states, lanes)
+    lane = jnp.sqrt(jnp.mean(e**2, axis=0))
+    return jnp.max(jnp.where(jnp.isfinite(lane), lane, 0.0))
+
+
+def _chunk_lockstep(model, params, params_axis, V, runway, runway_axis, build, ts, psi0, rtol, atol, max_steps):
+    parts = jax.vmap(lambda p, v: _ode_parts(model, p, v, psi0)[1:], in_axes=(params_axis, 0))
+    y0, eq = parts(params, V)
+    i = model.index(model.angle)
+
+    def lane_field(t, y, p, v, rw):
+        f = model.vector_field(t, y, (p, v, build(rw)))
+        stop = model.out_of_bounds(y)
+        return jnp.where(stop, 0.0, f), jnp.where(stop, 0.0, 1.0)
+
+    # The stacked state is (n_states, lanes): each state component is one contiguous row
+    # of lanes, so the vector field runs as a few wide elementwise kernels per stage.
+    lanes_field = jax.vmap(lane_field, in_axes=(None, 1, params_axis, 0, runway_axis), out_axes=(1, 0))
+
+    def field(t, state, args):
+        p, v, rw = args
+        return lanes_field(t, state[0], p, v, rw)
+
+    clock0 = jnp.zeros(V.shape, jnp.float64)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(field),
+        _SOLVER,
+        t0=jnp.zeros((), jnp.float64),
+        t1=ts[-1],
+        dt0=None,
+        y0=(y0.T, clock0),
+        args=(params, V, runway),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, s, a: s[0][i]),
+                                    diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, norm=_lane_max_norm),
+        max_steps=max_steps,
+        throw=False,
+    )
+    x = sol.ys[0].T  # (lanes, n_save)
+    y_end, clock = (leaf[-1] for leaf in sol.ys[1])
+    y_end = y_end.T
+    R = diffrax.RESULTS
+    code = jnp.where(sol.result == R.successful, 0, 5)
+    code = jnp.where(sol.result == R.max_steps_reached, 1, code)
+    code = jnp.where(sol.result == R.dt_min_reached, 2, code)
+    finite = jnp.all(jnp.isfinite(y_end), axis=-1)
+    stopped = jax.vmap(model.out_of_bounds)(y_end)
+    status = jnp.where(stopped, 3, code)
+    status = jnp.where(~finite, 4, status)
+    # A frozen lane's samples after it stopped are not a trajectory: mark them missing.
+    x = jnp.where(ts[None, :] <= clock[:, None], x, jnp.nan)
+    status = jnp.where((status == 0) & ~jnp.all(jnp.isfinite(x), axis=-1), 4, status).astype(jnp.int32)
+    n = V.shape[0]
+    steps = jnp.broadcast_to(sol.stats["num_steps"], (n,))
+    rejected = jnp.broadcast_to(sol.stats["num_rejected_steps"], (n,))
+    return x, eq, clock, status, steps, rejected
+
+
+def _chunk_solve(model, strategy, runway_mode, runway, params_axis, params, V, r_index, seed, ts, psi0, rtol, atol,
+                 max_steps):
+    """The solve of one chunk of lanes; returns per-lane amplitudes, status and step counts."""
+    def same(rw):
+        return rw
+
+    build = same
+    if runway_mode == "random":  # the harmonic sum itself, realised per lane from its key
+        keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(seed), r))(r_index)
+        lane_runway, axis = jax.vmap(runway.realise)(keys), 0
+    elif runway_mode == "tabulated":  # all realisations' tables, shared; each lane reads its row
+
+        def build(data):
+            return data[0].select(data[1])
+
+        lane_runway, axis = (runway, r_index), (None, 0)
+    else:
+        lane_runway, axis = runway, None
+    fn = _chunk_lockstep if strategy == "lockstep" else _chunk_vmap
+    x, eq, t_end, status, steps, rejected = fn(model, params, params_axis, V, lane_runway, axis, build, ts, psi0,
+                                               rtol, atol, max_steps)
+    amp = steady_amplitude(x, eq)
+    smooth = smooth_amplitude(x, eq)
+    failed = status != 0
+    return dict(
+        amplitude=jnp.where(failed, jnp.nan, amp),
+        smooth_amplitude=jnp.where(failed, jnp.nan, smooth),
+        status=status,
+        t_end=t_end,
+        num_steps=steps,
+        num_rejected=rejected,
+    )
+
+
+_chunk_jit = eqx.filter_jit(_chunk_solve)
+_COMPILED: dict = {}
+
+
+# ----- result -----------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class SweepResult:
+    """Amplitudes and solver status of a sweep, as labelled NumPy arrays.
+
+    Every per-case array has shape ``(n_speeds, n_realisations, *param_batch_shape)``,
+    its axes named by `dims`.
+
+    Attributes:
+        speeds_mps: the speeds, m/s, shape (n_speeds,).
+        amplitude_rad: steady amplitude max |angle - equilibrium| over the final window
+            (unit of the model's angle, rad); NaN where the lane failed.
+        smooth_amplitude_rad: sqrt(2) RMS of angle - equilibrium over the window; NaN where failed.
+        status: status codes, indices into `STATUS_NAMES` (0 = ok).
+        t_end_s: time each lane reached, s (earlier than t_final where it failed).
+        num_steps: solver steps per lane (accepted and rejected; shared by all lanes of a
+            chunk for the lock-step strategy).
+        num_rejected: rejected steps per lane.
+        dims: axis names, ("speed", "realisation", "param0", ...).
+        settings: the sweep's settings (model, runway, seed, tolerances, window, ...).
+        compile_s: compilation time, s (0 when a compiled chunk solve was reused).
+        run_s: wall time of the sweep excluding compilation, s.
+        trajectories: full trajectories of the lanes asked for with `keep`, or None.
+    """
+
+    speeds_mps: np.ndarray
+    amplitude_rad: np.ndarray
+    smooth_amplitude_rad: np.ndarray
+    status: np.ndarray
+    t_end_s: np.ndarray
+    num_steps: np.ndarray
+    num_rejected: np.ndarray
+    dims: tuple[str, ...]
+    settings: dict
+    compile_s: float
+    run_s: float
+    trajectories: dict | None = None
+
+    @property
+    def status_names(self) -> np.ndarray:
+        """Status of each case in words (`STATUS_NAMES`)."""
+        return np.asarray(STATUS_NAMES, dtype=object)[self.status]
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == 0
+
+    def failures(self) -> list[tuple[tuple[int, ...], str, float]]:
+        """(index, status name, t_end in s) for every failed case."""
+        idx = np.argwhere(self.status != 0)
+        return [(tuple(int(j) for j in i), STATUS_NAMES[self.status[tuple(i)]], float(self.t_end_s[tuple(i)]))
+                for i in idx]
+
+    def to_json_dict(self) -> dict:
+        """The machine-readable result: amplitude and status indexed [speed][realisation]."""
+        amp = np.where(np.isfinite(self.amplitude_rad), self.amplitude_rad, np.nan)
+        return {
+            "speeds_mps": self.speeds_mps.tolist(),
+            "amplitude_rad": _nan_to_none(amp.tolist()),
+            "status": self.status_names.tolist(),
+            "timing": {"compile_s": self.compile_s, "run_s": self.run_s},
+            "steps": {"mean": float(np.mean(self.num_steps)), "max": int(np.max(self.num_steps))},
+        }
+
+    def summary(self) -> str:
+        """One line: cases, failures, the speed band where the amplitude exceeds 1e-3 rad, timing."""
+        amp = self.amplitude_rad
+        n_fail = int(np.sum(self.status != 0))
+        mean_amp = np.nanmean(amp.reshape(amp.shape[0], -1), axis=1) if np.isfinite(amp).any() else amp[:, 0]
+        band = self.speeds_mps[np.nan_to_num(mean_amp, nan=0.0) > 1e-3]
+        band_txt = (f"mean amplitude > 1e-3 rad from {band.min():.4g} to {band.max():.4g} m/s, "
+                    f"peak {np.nanmax(amp):.4g} rad" if band.size else "no speed with mean amplitude > 1e-3 rad")
+        return (f"sweep: {amp.size} cases ({amp.shape[0]} speeds x {amp.shape[1]} realisations"
+                f"{' x ' + 'x'.join(map(str, amp.shape[2:])) + ' parameter sets' if amp.ndim > 2 else ''}), "
+                f"{n_fail} failed; {band_txt}; steps mean {np.mean(self.num_steps):.0f} max "
+                f"{np.max(self.num_steps)}; compile {self.compile_s:.3g} s, run {self.run_s:.3g} s")
+
+
+def _nan_to_none(obj):
+    if isinstance(obj, list):
+        return [_nan_to_none(o) for o in obj]
+    return None if isinstance(obj, float) and not math.isfinite(obj) else obj
+
+
+# ----- argument checks --------------------------------------------------------------------------------
+def _check_int(name, value, lo, text=None):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
+        raise ArgumentError(name, value, text or f"an integer >= {lo}")
+    return int(value)
+
+
+def _runway_settings(runway) -> dict:
+    if isinstance(runway, RoughRunway):
+        return runway.describe()
+    if isinstance(runway, FlatRunway):
+        return {"kind": "flat"}
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(runway)]
+    digest = hashlib.sha256(b"".join(x.tobytes() for x in leaves)).hexdigest()
+    return {"kind": type(runway).__name__, "sha256": digest}
+
+
+def _param_fingerprint(params: Parameters) -> dict:
+    out = {}
+    for k in params.keys():
+        v = np.asarray(getattr(params, k))
+        out[k] = float(v) if v.ndim == 0 else {"shape": list(v.shape),
+                                               "sha256": hashlib.sha256(v.tobytes()).hexdigest()}
+    return out
+
+
+# ----- chunk files ------------------------------------------------------------------------------------
+_FIELDS = ("amplitude", "smooth_amplitude", "status", "t_end", "num_steps", "num_rejected")
+
+
+def _write_atomic(path: Path, write) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def _open_out_dir(out_dir: Path, meta: dict) -> None:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    meta_path = out_dir / "sweep_meta.json"
+    if meta_path.exists():
+        try:
+            old = json.loads(meta_path.read_text(encoding="utf-8"))
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ArgumentError("out_dir", str(out_dir), "a directory whose sweep_meta.json is readable",
+                                str(exc)) from None
+        if old != meta:
+            diff = sorted(k for k in set(old) | set(meta) if old.get(k) != meta.get(k))
+            raise ArgumentError(
+                "out_dir", str(out_dir),
+                "an empty directory or one holding chunks of a sweep with the same settings "
+                "(use another directory, or delete this one to start over)",
+                f"it holds a sweep with different settings: {', '.join(diff)}")
+    else:
+        stray = sorted(p.name for p in out_dir.glob("chunk_*.npz"))
+        if stray:
+            raise ArgumentError("out_dir", str(out_dir), "a directory without chunk files of unknown origin",
+                                f"it holds {stray[0]} but no sweep_meta.json")
+        text = json.dumps(meta, indent=1, sort_keys=True).encode()
+        _write_atomic(meta_path, lambda fh: fh.write(text))
+
+
+def _chunk_path(out_dir: Path, k: int) -> Path:
+    return out_dir / f"chunk_{k:06d}.npz"
+
+
+def _load_chunk(path: Path, n: int) -> dict | None:
+    try:
+        with np.load(path) as z:
+            data = {f: z[f] for f in _FIELDS}
+    except Exception:  # a damaged file (e.g. a disk error): recompute the chunk
+        return None
+    return data if all(v.shape == (n,) for v in data.values()) else None
+
+
+# ----- the sweep --------------------------------------------------------------------------------------
+def sweep(
+    params: Parameters | None,
+    speeds,
+    runway: Runway | RoughRunway | None = None,
+    realisations: int = 1,
+    *,
+    model: GearModel | None = None,
+    seed: int = 0,
+    t_final: float = 3.0,
+    window: float = 1.0,
+    dt_sample: float = 5e-4,
+    psi0: float = 1e-3,
+    rtol: float = 1e-6,
+    atol: float = 1e-9,
+    max_steps: int | None = None,
+    strategy: str = DEFAULT_STRATEGY,
+    chunk_size: int | None = None,
+    out_dir: str | Path | None = None,
+    progress: bool = True,
+    keep=None,
+    devices=None,
+    runway_dx: float | None = 0.02,
+) -> SweepResult:
+    """Runs the product of speeds x runway realisations x parameter sets.
+
+    Args:
+        params: parameter set of `model` (default: its defaults); any field may carry a
+            batch (all fields broadcast to one `batch_shape`, the trailing result axes).
+        speeds: forward speeds, m/s, 1-D (>= 0).
+        runway: a `Runway` (flat, measured: the same profile for every lane) or a
+            `RoughRunway` (a random runway: realisation r uses the PRNG key
+            `fold_in(key(seed), r)`, so a realisation does not depend on chunking).
+            Default: flat.
+        realisations: number of runway realisations (1 for a deterministic runway).
+        model: the gear model (default: `NLG5()`).
+        seed: PRNG seed of the random runway (integer >= 0).
+        t_final: length of each run, s.
+        window: final window over which amplitudes are taken, s (0 < window <= t_final).
+        dt_sample: spacing of the angle samples inside the window, s (memory per lane is
+            window / dt_sample numbers).
+        psi0: initial displacement of the model's angle from equilibrium, rad.
+        rtol, atol: tolerances of the PID step-size controller.
+        max_steps: solver step limit per lane (lock-step: per chunk); default 10000 per
+            simulated second at rtol 1e-6, growing like rtol^(-1/5).
+        strategy: "lockstep" (default: one shared step, faster on CPU) or "vmap"
+            (independent adaptive solves).
+        chunk_size: lanes per compiled chunk (default: all lanes, at most 1024). Lanes are
+            rounded up to a multiple of the device count; the last chunk is padded.
+        out_dir: directory for finished chunks; a sweep with the same settings resumes from
+            the chunks already there. None: keep everything in memory.
+        progress: show a progress bar over chunks on stderr.
+        keep: (speed index, realisation index) pairs whose full trajectories are returned
+            in `SweepResult.trajectories` (first parameter set; a few only).
+        devices: JAX devices to shard lanes over (default: all of `jax.devices()`).
+        runway_dx: for a `RoughRunway`, the node spacing (m) of the tabulated realisations the
+            solver reads (`RoughRunway.tabulate`: exact at the nodes, quintic Hermite between,
+            1e-8 relative in q); None evaluates the harmonic sum itself in the vector field
+            (exact, but about 100 times slower on CPU).
+
+    Returns:
+        `SweepResult`.
+
+    Raises:
+        ArgumentError: for a bad argument (named, with its accepted range), or an
+            `out_dir` holding a sweep with other settings.
+    """
+    model = NLG5() if model is None else model
+    if not isinstance(model, GearModel):
+        raise ArgumentError("model", type(model).__name__, "a GearModel instance (e.g. shimmy_jax.NLG5())")
+    params = model.Params.defaults() if params is None else params
+    if not isinstance(params, model.Params):
+        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    params.validate()
+    speeds_arr = np.atleast_1d(check_arg("speeds", speeds, "nonnegative", "m/s")).astype(np.float64)
+    if speeds_arr.ndim != 1:
+        raise ArgumentError("speeds", f"shape {speeds_arr.shape}", "a 1-D array of speeds (m/s)")
+    runway = FlatRunway() if runway is None else runway
+    if not isinstance(runway, (Runway, RoughRunway)):
+        raise ArgumentError("runway", type(runway).__name__, "a Runway (FlatRunway, MeasuredRunway) or a RoughRunway")
+    random_runway = isinstance(runway, RoughRunway)
+    realisations = _check_int("realisations", realisations, 1)
+    if not random_runway and realisations != 1:
+        raise ArgumentError("realisations", realisations,
+                            "1 for a deterministic runway (flat or measured); several need a RoughRunway")
+    seed = _check_int("seed", seed, 0, "an integer with 0 <= seed < 2**32")
+    if seed >= 2**32:
+        raise ArgumentError("seed", seed, "an integer with 0 <= seed < 2**32")
+    ts = window_grid(t_final, window, dt_sample)
+    t_final = float(ts[-1])
+    if isinstance(runway, MeasuredRunway):
+        travel = float(speeds_arr.max()) * t_final
+        if runway.start > 0.0 or travel > runway.length:
+            raise ArgumentError("runway", f"a profile over {runway.start:g}..{runway.length:g} m",
+                                f"a profile covering 0..{travel:g} m (max speed x t_final)")
+    psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+    if runway_dx is not None:
+        runway_dx = float(check_arg("runway_dx", runway_dx, "positive", "m"))
+    check_tolerances(rtol, atol)
+    if strategy not in STRATEGIES:
+        raise ArgumentError("strategy", strategy, " or ".join(f"'{s}'" for s in STRATEGIES))
+    if max_steps is None:
+        max_steps = int(max(4096, math.ceil(10_000 * t_final * max(1.0, (1e-6 / float(rtol)) ** 0.2))))
+    max_steps = _check_int("max_steps", max_steps, 1)
+
+    devices = list(jax.devices() if devices is None else devices)
+    n_dev = len(devices)
+    batch_shape = params.batch_shape
+    n_p = int(np.prod(batch_shape)) if batch_shape else 1
+    shape = (speeds_arr.size, realisations, n_p)
+    n_lanes = int(np.prod(shape))
+    if chunk_size is None:
+        chunk_size = min(n_lanes, DEFAULT_CHUNK)
+    chunk_size = _check_int("chunk_size", chunk_size, 1)
+    chunk_size = -(-min(chunk_size, n_lanes) // n_dev) * n_dev  # a multiple of the device count
+    n_chunks = -(-n_lanes // chunk_size)
+
+    settings = {
+        "format": FORMAT_VERSION,
+        "shimmy_jax_version": _version(),
+        "model": model.name,
+        "variant": getattr(model, "variant", ""),
+        "angle": model.angle,
+        "params": _param_fingerprint(params),
+        "param_batch_shape": list(batch_shape),
+        "speeds_sha256": hashlib.sha256(speeds_arr.tobytes()).hexdigest(),
+        "n_speeds": int(speeds_arr.size),
+        "speed_range_mps": [float(speeds_arr.min()), float(speeds_arr.max())],
+        "runway": _runway_settings(runway),
+        "runway_dx_m": runway_dx if random_runway else None,
+        "realisations": realisations,
+        "seed": seed,
+        "t_final_s": t_final,
+        "window_s": float(window),
+        "n_window_samples": int(ts.size),
+        "psi0_rad": psi0,
+        "rtol": float(rtol),
+        "atol": float(atol),
+        "max_steps": max_steps,
+        "strategy": strategy,
+        "chunk_size": chunk_size,
+    }
+    out_path = None if out_dir is None else Path(out_dir)
+    if out_path is not None:
+        if out_path.exists() and not out_path.is_dir():
+            raise ArgumentError("out_dir", str(out_path), "a directory (this path is a file)")
+        _open_out_dir(out_path, settings)
+
+    # Lane tables: lane l is (speed i_v, realisation i_r, parameter set i_p), row-major.
+    i_v, i_r, i_p = (a.ravel() for a in np.unravel_index(np.arange(n_lanes), shape))
+    flat_params = jax.tree_util.tree_map(
+        lambda a: np.broadcast_to(np.asarray(a, np.float64), batch_shape).reshape(-1), params)
+
+    mesh = Mesh(np.asarray(devices), ("lanes",))
+    lane_sharding = NamedSharding(mesh, PartitionSpec("lanes"))
+    replicated = NamedSharding(mesh, PartitionSpec())
+
+    def chunk_inputs(k):
+        sel = np.arange(k * chunk_size, (k + 1) * chunk_size)
+        sel = np.where(sel < n_lanes, sel, sel[0])  # pad the last chunk with its first lane
+        if n_p == 1:  # one parameter set: pass it once, not per lane (its trigonometry is then shared)
+            p = jax.tree_util.tree_map(lambda a: jax.device_put(a[0], replicated), flat_params)
+        else:
+            p = jax.tree_util.tree_map(lambda a: jax.device_put(a[i_p[sel]], lane_sharding), flat_params)
+        V = jax.device_put(speeds_arr[i_v[sel]], lane_sharding)
+        r = jax.device_put(i_r[sel].astype(np.uint32), lane_sharding)
+        return p, V, r
+
+    if random_runway and runway_dx is not None:
+        keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(seed), r))(
+            jnp.arange(realisations, dtype=jnp.uint32))
+        table = runway.tabulate(keys, float(speeds_arr.max()) * t_final + 2 * runway_dx, runway_dx)
+        mode, rw = "tabulated", jax.device_put(table, replicated)
+    elif random_runway:
+        mode, rw = "random", runway
+    else:
+        mode, rw = "fixed", jax.device_put(runway, replicated)
+    statics = (model, strategy, mode, rw, None if n_p == 1 else 0)
+    scalars = tuple(jax.device_put(jnp.asarray(x, dt), replicated) for x, dt in
+                    ((seed, jnp.uint32), (ts, jnp.float64), (psi0, jnp.float64),
+                     (rtol, jnp.float64), (atol, jnp.float64)))
+
+    done: dict[int, dict] = {}
+    if out_path is not None:
+        for k in range(n_chunks):
+            path = _chunk_path(out_path, k)
+            if path.exists():
+                data = _load_chunk(path, min(chunk_size, n_lanes - k * chunk_size))
+                if data is not None:
+                    done[k] = data
+
+    compile_s = 0.0
+    compiled = None
+    todo = [k for k in range(n_chunks) if k not in done]
+    if todo:
+        args0 = (*statics, *chunk_inputs(todo[0]), *scalars)
+        key = _cache_key(statics, args0, max_steps, devices)
+        compiled = _COMPILED.get(key)
+        if compiled is None:
+            t0 = time.perf_counter()
+            compiled = _chunk_jit.lower(*args0, max_steps).compile()
+            compile_s = time.perf_counter() - t0
+            _COMPILED[key] = compiled
+    t_run0 = time.perf_counter()
+    bar = tqdm(total=n_chunks, initial=len(done), desc="sweep chunks", unit="chunk", disable=not progress,
+               leave=False)
+    try:
+        for k in todo:
+            args = (*statics, *chunk_inputs(k), *scalars)
+            out = jax.device_get(compiled(*args, max_steps))
+            n_real = min(chunk_size, n_lanes - k * chunk_size)
+            data = {f: np.asarray(out[f])[:n_real] for f in _FIELDS}
+            if out_path is not None:
+                _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, **d))
+            done[k] = data
+            bar.update(1)
+    finally:
+        bar.close()
+    run_s = time.perf_counter() - t_run0
+
+    full = {f: np.concatenate([done[k][f] for k in range(n_chunks)]) for f in _FIELDS}
+    res_shape = (speeds_arr.size, realisations, *batch_shape)
+    arrays = {f: full[f].reshape(res_shape) for f in _FIELDS}
+    trajectories = None
+    if keep:
+        trajectories = _keep_trajectories(model, params, speeds_arr, runway, keep, seed, t_final,
+                                          psi0, rtol, atol, max_steps, realisations)
+    return SweepResult(
+        speeds_mps=speeds_arr,
+        amplitude_rad=arrays["amplitude"],
+        smooth_amplitude_rad=arrays["smooth_amplitude"],
+        status=arrays["status"].astype(np.int64),
+        t_end_s=arrays["t_end"],
+        num_steps=arrays["num_steps"].astype(np.int64),
+        num_rejected=arrays["num_rejected"].astype(np.int64),
+        dims=("speed", "realisation") + tuple(f"param{j}" for j in range(len(batch_shape))),
+        settings=settings,
+        compile_s=compile_s,
+        run_s=run_s,
+        trajectories=trajectories,
+    )
+
+
+def _cache_key(statics, args, max_steps, devices):
+    model, strategy, mode, rw, p_axis = statics
+    dyn = jax.tree_util.tree_leaves(args[5:])
+    shapes = tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in dyn)
+    struct = jax.tree_util.tree_structure(args[5:])
+    rw_key = rw if mode == "random" else (type(rw), jax.tree_util.tree_structure(rw),
+                                          tuple(np.shape(x) for x in jax.tree_util.tree_leaves(rw)))
+    return (model, strategy, mode, rw_key, p_axis, str(struct), shapes, max_steps, tuple(d.id for d in devices))
+
+
+def _keep_trajectories(model, params, speeds, runway, keep, seed, t_final, psi0, rtol, atol, max_steps,
+                       realisations):
+    """Full trajectories of a few lanes, solved one by one with `solve` on a 1 ms grid."""
+    from ._simulate import _solve_jit
+
+    p0 = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a).reshape(-1)[0] if np.ndim(a) else a), params)
+    grid = jnp.linspace(0.0, t_final, int(round(t_final / 1e-3)) + 1)
+    out = {}
+    for item in keep:
+        try:
+            iv, ir = (int(j) for j in item)
+        except (TypeError, ValueError):
+            raise ArgumentError("keep", item, "(speed index, realisation index) pairs") from None
+        if not (0 <= iv < speeds.size and 0 <= ir < realisations):
+            raise ArgumentError("keep", item, f"indices 0 <= speed < {speeds.size}, 0 <= realisation < {realisations}")
+        V = jnp.asarray(speeds[iv])
+        rw = runway.realise(jax.random.fold_in(jax.random.key(seed), ir)) if isinstance(runway, RoughRunway) \
+            else runway
+        y0 = model.initial_state(p0, V, psi0)
+        sol = _solve_jit(model, p0, V, rw, y0, grid, rtol=jnp.asarray(rtol), atol=jnp.asarray(atol),
+                         max_steps=max_steps)
+        out[(iv, ir)] = {"ts": np.asarray(grid), "ys": np.asarray(sol.ys), "status": STATUS_NAMES[int(sol.status)],
+                         "state_names": model.state_names}
+    return out
+
+
+def _version() -> str:
+    from . import __version__
+
+    return __version__
