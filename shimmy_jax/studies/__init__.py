@@ -46,8 +46,8 @@ def get(name: str):
 
 def main_script(name: str) -> int:
     """Entry point of the `studies/NAME.py` scripts: `python studies/NAME.py [--out DIR] [--quick]`."""
-    from ..cli import main
-
     import sys
+
+    from ..cli import main
 
     return main(["reproduce", "--only", name, *sys.argv[1:]])
