@@ -1,0 +1,120 @@
+"""Study `fig4_amplitude_vs_speed`: the paper's Fig. 4, with the limit-cycle branch beside it.
+
+Steady shimmy amplitude (largest |psi| over the final second of a run from psi(0) =
+0.001 rad) against speed for M_s = 750 kg and 1000 kg with F_z = M_s g, on the flat runway
+and on the rough runway (mean and 10-90 % band over the realisations), with the critical
+speeds from the eigenvalues marked and the stable limit-cycle amplitude from continuation.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+
+from .._plotting import plt, save_figure
+from ._common import StudyResult, paper_params, write_csv
+
+NAME = "fig4_amplitude_vs_speed"
+TITLE = "Shimmy amplitude against speed (paper Fig. 4)"
+
+G = 9.81
+THRESHOLD = 0.01
+"""Amplitude (rad, ten times the initial disturbance) above which a run counts as shimmying."""
+
+
+def _band(speeds, amp, threshold=THRESHOLD):
+    idx = np.flatnonzero(amp > threshold)
+    return (float(speeds[idx[0]]), float(speeds[idx[-1]])) if idx.size else None
+
+
+def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
+    from .. import NLG5, RoughRunway, critical_speeds, sweep
+    from .._cycles import continue_cycles
+
+    t0 = time.perf_counter()
+    out = Path(out)
+    masses = np.array([750.0, 1000.0])
+    base = paper_params(1000.0)
+    params = base.replace(M_s=masses, F_z=masses * G)
+    n_v, n_r, t_final = (24, 4, 2.0) if quick else (100, 16, 3.0)
+    speeds = np.linspace(0.5, 80.0, n_v)
+    flat = sweep(params, speeds, None, 1, t_final=t_final, window=1.0, progress=False)
+    rough = sweep(params, speeds, RoughRunway(), n_r, seed=seed, t_final=t_final, window=1.0, progress=False)
+    crit = critical_speeds(NLG5(), params, 0.5, 80.0)
+    reports = [crit.report(i) for i in range(len(masses))]
+    branches = []
+    if not quick:
+        for i, m in enumerate(masses):
+            p = base.replace(M_s=float(m), F_z=float(m) * G)
+            ivs = reports[i].unstable_intervals_mps
+            branches.append(continue_cycles(p, 0.5 * (ivs[0][0] + ivs[0][1]), v_max=80.0, ds=0.04, ds_max=0.12)
+                            if ivs else None)
+
+    fig, axes = plt.subplots(1, 2, figsize=(14, 5.2), constrained_layout=True, sharey=True)
+    findings, rows = {}, []
+    for i, (m, ax) in enumerate(zip(masses, axes)):
+        a_flat = flat.amplitude_rad[:, 0, i]
+        a_rough = rough.amplitude_rad[:, :, i]
+        mean = np.nanmean(a_rough, axis=1)
+        lo, hi = np.nanpercentile(a_rough, 10, axis=1), np.nanpercentile(a_rough, 90, axis=1)
+        kmh = speeds * 3.6
+        ax.fill_between(kmh, lo, hi, color="C1", alpha=0.25, label=f"rough runway, 10-90 % of {n_r} runs")
+        ax.plot(kmh, mean, color="C1", lw=1.8, label="rough runway, mean")
+        ax.plot(kmh, a_flat, color="C0", lw=1.8, label="flat runway")
+        br = branches[i] if branches else None
+        if br is not None:
+            ax.plot(np.asarray(br.values) * 3.6, br.amplitude_rad, color="k", lw=1.2, ls="--",
+                    label="limit cycle (continuation)")
+        for c in reports[i].crossings:
+            ax.axvline(c["speed_mps"] * 3.6, color="C3", lw=1, ls=":")
+            ax.annotate(f"{c['speed_mps'] * 3.6:.1f} km/h", (c["speed_mps"] * 3.6, 0), rotation=90, fontsize=8,
+                        xytext=(3, 5), textcoords="offset points", color="C3")
+        ax.plot([], [], color="C3", ls=":", label="critical speeds (eigenvalues)")
+        ax.set_title(f"M_s = {m:.0f} kg, F_z = M_s g = {m * G / 1000:.2f} kN")
+        ax.set_xlabel("forward speed [km/h]")
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+        key = f"{m:.0f}"
+        band_eig = reports[i].unstable_intervals_mps[0] if reports[i].unstable_intervals_mps else None
+        bf, brr = _band(speeds, a_flat), _band(speeds, mean)
+        findings[f"band_{key}"] = band_eig
+        findings[f"peak_flat_{key}"] = float(np.nanmax(a_flat))
+        findings[f"peak_rough_{key}"] = float(np.nanmax(mean))
+        findings[f"band_flat_sim_{key}"] = bf
+        findings[f"band_rough_sim_{key}"] = brr
+        if bf and brr:
+            shift = max(abs(bf[0] - brr[0]), abs(bf[1] - brr[1])) * 3.6
+            findings["edge_shift_kmh"] = max(findings.get("edge_shift_kmh", 0.0), shift)
+        for j, v in enumerate(speeds):
+            rows.append((m, v, v * 3.6, a_flat[j], mean[j], lo[j], hi[j]))
+    axes[0].set_ylabel(r"steady amplitude of $\psi$ over the final 1 s [rad]")
+    fig.suptitle(f"Shimmy amplitude against speed ({t_final:g} s runs from psi(0) = 0.001 rad)")
+    save_figure(fig, out / "fig4_amplitude_vs_speed.png")
+    data = write_csv(out / "fig4_amplitude_vs_speed.csv",
+                     ["M_s [kg]", "speed [m/s]", "speed [km/h]", "flat amplitude [rad]", "rough mean amplitude [rad]",
+                      "rough p10 [rad]", "rough p90 [rad]"], rows).name
+    failed = int(np.sum(flat.status != 0) + np.sum(rough.status != 0))
+
+    def fmt(b):
+        return f"{b[0] * 3.6:.1f}-{b[1] * 3.6:.1f} km/h" if b else "none"
+
+    table = "\n".join(
+        f"| {m:.0f} kg | {fmt(findings[f'band_{m:.0f}'])} | {fmt(findings[f'band_flat_sim_{m:.0f}'])} | "
+        f"{fmt(findings[f'band_rough_sim_{m:.0f}'])} | {findings[f'peak_flat_{m:.0f}']:.4f} | "
+        f"{findings[f'peak_rough_{m:.0f}']:.4f} | {paper} |"
+        for m, paper in zip(masses, ("54-152 km/h, 0.045 / 0.15 rad", "33-210 km/h, 0.18 / 0.24 rad")))
+    md = (
+        f"{n_v} speeds from 0.5 to 80 m/s, {t_final:g} s runs, amplitude = max |psi| over the final 1 s; rough "
+        f"runway: {n_r} realisations (seed {seed}) of the very poor runway. Gear: K_psi = 20000 N m/rad, "
+        f"C_psi = 15 N m s/rad, F_z = M_s g. Sweep run time {flat.run_s + rough.run_s:.1f} s "
+        f"(compile {flat.compile_s + rough.compile_s:.1f} s); failed lanes: {failed}.\n\n"
+        f"| M_s | unstable band (eigenvalues) | band, flat runs (amplitude > {THRESHOLD} rad) | band, rough runs "
+        "(mean > threshold) | peak amplitude flat [rad] | peak mean amplitude rough [rad] | paper (band, flat / rough) |\n"
+        "|---|---|---|---|---|---|---|\n" + table + "\n\n"
+        "Near the band edges the runs have not reached their limit cycle when they end, so the time-simulation "
+        "amplitude falls below the limit-cycle amplitude (dashed) there: the paper's amplitudes depend on how "
+        "long it ran.\n\n![fig4](fig4_amplitude_vs_speed.png)"
+    )
+    return StudyResult(NAME, TITLE, md, ["fig4_amplitude_vs_speed.png"], [data], findings, time.perf_counter() - t0)
