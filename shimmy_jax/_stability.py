@@ -220,6 +220,7 @@ def _check_params(model: GearModel, params) -> Parameters:
     params = model.Params.defaults() if params is None else params
     if not isinstance(params, model.Params):
         raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    model.check_params(params)  # conditions between values (e.g. T7's strut buckling load)
     return params
 
 

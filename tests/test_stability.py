@@ -270,6 +270,35 @@ def test_nonzero_equilibrium_is_found_and_linearised(standard):
     assert np.max(np.abs(np.sort_complex(ref) - np.sort_complex(zero))) > 1e-3
 
 
+# ----- other models: only the GearModel interface is used -----------------------------------------
+def test_thota7_crossings_match_published_values():
+    """T7 (7 states, strut bent at straight running: beta_0 != 0) against the critical speeds
+    measured with an independent NumPy bisection and recorded in docs/models.md (6 decimals)."""
+    model = sj.Thota7()
+    res = sj.critical_speeds(model, None, 0.5, 90.0)
+    rep = res.report()
+    assert rep.critical_speeds_mps == pytest.approx([1.432666, 9.765634, 55.777493], abs=1.5e-6)
+    assert [c["direction"] for c in rep.crossings] == ["stable", "unstable", "stable"]
+    assert [c["mode"] for c in rep.crossings] == ["delta", "psi", "psi"]  # T7 names no modes
+    np.testing.assert_allclose([c["frequency_hz"] * 2 * np.pi for c in rep.crossings], [74.19, 58.03, 59.39],
+                               atol=0.006)
+    assert rep.unstable_intervals_mps[0] == [0.5, rep.critical_speeds_mps[0]]
+    assert bool(res.equilibrium_ok)
+    y_eq, ok = jax.jit(lambda p: st.straight_running(model, p, 20.0))(model.Params.defaults())
+    assert bool(ok) and float(y_eq[model.index("beta")]) == pytest.approx(0.0128, abs=5e-5)
+
+
+@pytest.mark.slow
+def test_somieski_crossings_match_published_values():
+    model = sj.Somieski()
+    F_z = np.array([8000.0, 10000.0, 20000.0])
+    res = sj.critical_speeds(model, model.Params.defaults().replace(F_z=F_z), 0.5, 300.0)
+    assert res.report(1).critical_speeds_mps == pytest.approx([49.827812, 217.103747], abs=1.5e-6)
+    assert res.report(0).critical_speeds_mps[0] == pytest.approx(80.685892, abs=1.5e-6)
+    assert res.report(2).critical_speeds_mps == pytest.approx([23.422541], abs=1.5e-6)
+    assert res.report(2).unstable_intervals_mps[0][1] == 300.0
+
+
 # ----- maps -----------------------------------------------------------------------------------------
 def test_stability_map_matches_numpy(model, standard):
     xs = np.array([5.0, 30.0, 80.0])
