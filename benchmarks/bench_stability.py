@@ -6,6 +6,7 @@ the machine, the load, compile and run times of
 - the critical-speed search (200-point grid, bisection to 1e-8 m/s) for one parameter set;
 - the same for 1000 parameter sets in one batched call (K_psi, C_psi, M_s random around the
   standard shimmying case, F_z = M_s g);
+- dV_c/dp of every crossing of those 1000 sets for every parameter (implicit differentiation);
 - a 200 x 200 stability map, speed x M_s (F_z = M_s g), as one batched call.
 
 Targets (docs/performance.md): one set's search under 50 ms after compilation; the map under 5 s.
@@ -75,6 +76,14 @@ def main() -> None:
     rows.append((f"critical speeds, {n} sets", first.compile_s, wall_first, run_b,
                  f"{run_b / n * 1e3:.3g} ms per set; {n_cross} crossings"))
 
+    # dV_c/dp of every crossing of the 1000 sets, for all 27 parameters, in one call.
+    t = time.perf_counter()
+    res_b.sensitivities()
+    wall_first = time.perf_counter() - t
+    run_s, _ = _best(res_b.sensitivities, repeats=2)
+    rows.append((f"sensitivities, {n} sets", float("nan"), wall_first, run_s,
+                 f"all {len(base.keys())} parameters, every crossing"))
+
     # 200 x 200 map.
     xs = np.linspace(0.5, 90.0, 200)
     ys = np.linspace(400.0, 1500.0, 200)
@@ -89,7 +98,8 @@ def main() -> None:
     print()
     print(f"{'case':<30} {'compile [s]':>12} {'first call [s]':>15} {'run [s]':>10}  note")
     for name, comp, wall, run, note in rows:
-        print(f"{name:<30} {comp:12.3f} {wall:15.3f} {run:10.4f}  {note}")
+        comp_text = "in first" if comp != comp else f"{comp:.3f}"  # NaN: not measured apart
+        print(f"{name:<30} {comp_text:>12} {wall:15.3f} {run:10.4f}  {note}")
 
 
 if __name__ == "__main__":

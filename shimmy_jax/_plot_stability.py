@@ -67,11 +67,12 @@ def plot_root_locus(locus: dict, report=None, title: str | None = None):
     ax_f.set_ylabel(r"frequency Im $\lambda$ / 2$\pi$ [Hz] (symlog)")
     ax_f.set_xlabel("forward speed V [m/s]")
     if report is not None:
-        for c in report.crossings:
+        for j, c in enumerate(report.crossings):
             for ax in (ax_re, ax_f):
                 ax.axvline(c["speed_mps"], color="k", ls="--", lw=0.8)
             ax_re.annotate(f"V = {c['speed_mps']:.4f} m/s\n{c['mode']} becomes {c['direction']}",
-                           (c["speed_mps"], 0.0), textcoords="offset points", xytext=(4, -28), fontsize=8,
+                           (c["speed_mps"], 0.0), textcoords="offset points", xytext=(4, -28 - 26 * (j % 2)),
+                           fontsize=8,
                            bbox=dict(boxstyle="round", fc="white", ec="0.7", alpha=0.9))
     for ax in (ax_re, ax_f):
         ax.grid(alpha=0.3)
@@ -126,8 +127,10 @@ def plot_stability_map(smap, hopf=None, title: str | None = None):
         ax.plot(hopf.speeds[up], yy[up], "o", ms=2.5, color="gold", label="Hopf: becomes unstable")
         ax.plot(hopf.speeds[down], yy[down], "s", ms=2.5, color="lime", label="Hopf: becomes stable")
         ax2 = axes[0, 1]
-        ax2.plot(yy[up], hopf.speeds[up], "o-", ms=2.5, lw=0.8, color="C3", label="onset (becomes unstable)")
-        ax2.plot(yy[down], hopf.speeds[down], "s-", ms=2.5, lw=0.8, color="C0", label="end (becomes stable)")
+        # Markers only: a crossing's slot index changes where crossings appear or vanish, so
+        # joining slots with lines would connect different branches.
+        ax2.plot(yy[up], hopf.speeds[up], "o", ms=3, color="C3", label="becomes unstable with speed")
+        ax2.plot(yy[down], hopf.speeds[down], "s", ms=3, color="C0", label="becomes stable with speed")
         ax2.set_xlabel(ylabel)
         ax2.set_ylabel("critical speed V_c [m/s]")
         ax2.set_title("Hopf curve: critical speeds found by root finding", fontsize=10)

@@ -252,7 +252,8 @@ def _crossings_core(model, params, grid, max_crossings: int, xtol: float, max_st
         return jnp.max(jnp.linalg.eigvals(J).real), ok
 
     absc, oks = jax.vmap(grid_point)(grid)
-    eq_ok = jnp.all(oks)
+    # A non-finite abscissa would count as stable below; flag it instead.
+    eq_ok = jnp.all(oks) & jnp.all(jnp.isfinite(absc))
     unstable = absc > 0
     change = unstable[1:] != unstable[:-1]
     n_found = jnp.sum(change)
@@ -390,7 +391,8 @@ class CriticalSpeeds:
         grid_abscissa: the largest real part on the grid, 1/s, shape batch + (n_grid,).
         n_found: number of brackets found (may exceed max_crossings).
         converged: whether each refinement met its tolerance.
-        equilibrium_ok: whether every equilibrium solve on the grid converged.
+        equilibrium_ok: whether every equilibrium solve on the grid converged and every
+            eigenvalue was finite.
         run_s, compile_s: wall times of the batched call and of its compilation, s.
     """
 
@@ -413,6 +415,23 @@ class CriticalSpeeds:
     @property
     def batch_shape(self) -> tuple[int, ...]:
         return self.n_found.shape
+
+    def sensitivities(self) -> dict[str, np.ndarray]:
+        """dV_c/dp of every crossing of every set, for every parameter key, in one batched call.
+
+        Returns:
+            {key: array of shape batch + (max_crossings,)}, in (m/s) per unit of the
+            parameter, NaN in unused slots (see `critical_speed_sensitivities`).
+        """
+        flat, shape = _flatten_batch(self.params)
+        k = self.speeds.shape[-1]
+        v = self.speeds.reshape(-1, k)
+        valid = self.valid.reshape(-1, k)
+        v_safe = np.where(valid, v, self.grid[0])
+        out, lam = _sensitivity_sets(self.model, flat, jnp.asarray(v_safe))
+        _check_on_axis(v_safe[valid], np.asarray(lam)[valid])
+        return {key: np.where(valid, np.asarray(getattr(out, key)), np.nan).reshape(shape + (k,))
+                for key in self.params.keys()}
 
     def report(self, index=()) -> StabilityReport:
         """The `StabilityReport` of one parameter set (`index` into the batch shape)."""
@@ -511,22 +530,41 @@ def critical_speeds(
 
 # ----- sensitivities ------------------------------------------------------------------------
 def _eigen_derivatives(model, params, V):
-    """dRe(lambda_c)/dp per field and dRe(lambda_c)/dV of the least damped eigenvalue lambda_c."""
+    """dRe(lambda_c)/dp per field, dRe(lambda_c)/dV and lambda_c, the least damped eigenvalue."""
     m = modes(model, params, V)
     r, l_ = m.right[:, 0], m.left[0, :]
     dJ_dp, dJ_dV = jax.jacfwd(lambda p, v: linearise(model, p, v), argnums=(0, 1))(params, V)
     # First-order perturbation of a simple eigenvalue: dlambda = l (dJ) r with l r = 1.
     dre = jax.tree_util.tree_map(lambda dJ: jnp.real(l_ @ dJ @ r), dJ_dp)
-    return dre, jnp.real(l_ @ dJ_dV @ r)
+    return dre, jnp.real(l_ @ dJ_dV @ r), m.eigenvalues[0]
+
+
+def _sensitivity_core(model, params, v):
+    dre_dp, dre_dv, lam = _eigen_derivatives(model, params, v)
+    return jax.tree_util.tree_map(lambda d: -d / dre_dv, dre_dp), lam
 
 
 @eqx.filter_jit
 def _sensitivity_batch(model, params, speeds):
-    def one(v):
-        dre_dp, dre_dv = _eigen_derivatives(model, params, v)
-        return jax.tree_util.tree_map(lambda d: -d / dre_dv, dre_dp)
+    """Sensitivities at each speed (shape (k,)) of one set."""
+    return jax.vmap(lambda v: _sensitivity_core(model, params, v))(speeds)
 
-    return jax.vmap(one)(speeds)
+
+@eqx.filter_jit
+def _sensitivity_sets(model, params, speeds):
+    """Sensitivities of a flat batch of sets (n,) at their crossing slots (n, k)."""
+    return jax.vmap(lambda p, vs: jax.vmap(lambda v: _sensitivity_core(model, p, v))(vs))(params, speeds)
+
+
+def _check_on_axis(speeds, lam, name="speeds") -> None:
+    """Refuses speeds where the least damped eigenvalue is not on the imaginary axis."""
+    lam = np.asarray(lam)
+    off = np.abs(lam.real) > 1e-6 * np.maximum(1.0, np.abs(lam))
+    if np.any(off):
+        i = int(np.argmax(off.ravel()))
+        raise ArgumentError(name, float(np.asarray(speeds).ravel()[i]),
+                            "critical speeds of this parameter set (where max Re lambda = 0, e.g. from "
+                            f"critical_speeds); here max Re lambda = {float(lam.real.ravel()[i]):.6g} 1/s")
 
 
 def critical_speed_sensitivities(model: GearModel, params: Parameters, speeds) -> list[dict[str, float]]:
@@ -552,7 +590,8 @@ def critical_speed_sensitivities(model: GearModel, params: Parameters, speeds) -
         raise ArgumentError("speeds", speeds, "a 1-D list of speeds (m/s)")
     if v.size == 0:
         return []
-    out = _sensitivity_batch(model, params, jnp.asarray(v))
+    out, lam = _sensitivity_batch(model, params, jnp.asarray(v))
+    _check_on_axis(v, lam)
     return [{k: float(np.asarray(getattr(out, k))[i]) for k in params.keys()} for i in range(v.size)]
 
 

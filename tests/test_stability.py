@@ -212,6 +212,15 @@ def test_sensitivities_match_finite_differences(model, standard, standard_report
         for i in range(2):
             fd = (up[i] - dn[i]) / (2 * h)
             assert sens[i][key] == pytest.approx(fd, rel=2e-4, abs=1e-7), (key, i)
+    # The batched route (every crossing of every set in one call) gives the same numbers.
+    res = sj.critical_speeds(model, standard)
+    batched = res.sensitivities()
+    for key in ("K_psi", "sigma"):
+        np.testing.assert_allclose(batched[key][:2], [sens[0][key], sens[1][key]], rtol=1e-10)
+    assert np.all(np.isnan(batched["K_psi"][2:]))
+    # A speed that is not critical is refused.
+    with pytest.raises(sj.ArgumentError, match="speeds = 30.0"):
+        sj.critical_speed_sensitivities(model, standard, [30.0])
     # Parameters that cannot move the torsional crossing (c3 only acts at finite amplitude,
     # I_y is used by no equation).
     assert sens[0]["c3"] == 0.0 and sens[0]["I_y"] == 0.0
