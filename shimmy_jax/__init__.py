@@ -13,11 +13,17 @@ from ._errors import ArgumentError as ArgumentError
 from ._errors import ParameterError as ParameterError
 from ._errors import ShimmyError as ShimmyError
 from ._errors import SolverFailure as SolverFailure
+from ._metrics import smooth_amplitude as smooth_amplitude
+from ._metrics import steady_amplitude as steady_amplitude
 from ._params import G_STANDARD as G_STANDARD
 from ._params import Parameters as Parameters
 from ._params import ParamInfo as ParamInfo
 from ._runway import FlatRunway as FlatRunway
+from ._runway import HarmonicRunway as HarmonicRunway
+from ._runway import MeasuredRunway as MeasuredRunway
+from ._runway import RoughRunway as RoughRunway
 from ._runway import Runway as Runway
+from ._runway import roughness_psd as roughness_psd
 from ._simulate import STATUS_NAMES as STATUS_NAMES
 from ._simulate import SimulationResult as SimulationResult
 from ._simulate import SolveOutput as SolveOutput
@@ -36,6 +42,9 @@ from ._stability import root_locus as root_locus
 from ._stability import spectral_abscissa as spectral_abscissa
 from ._stability import stability_map as stability_map
 from ._stability import straight_running as straight_running
+from ._sweep import STRATEGIES as STRATEGIES
+from ._sweep import SweepResult as SweepResult
+from ._sweep import sweep as sweep
 from .models import MODELS as MODELS
 from .models import NLG5 as NLG5
 from .models import GearModel as GearModel
