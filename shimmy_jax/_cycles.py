@@ -216,28 +216,41 @@ def _amplitudes(model, params, V, y0, T, rtol, atol, max_steps, n_samples=N_SAMP
 
 
 # ----- user entry points ---------------------------------------------------------------------------
-def cycle_guess_from_simulation(params, V, *, model=None, t_settle=3.0, psi0=0.01):
+def cycle_guess_from_simulation(params, V, *, model=None, t_settle=3.0, psi0=0.01, max_restarts=6):
     """A starting guess (y0, T) from a time simulation that has settled on the cycle.
 
-    Returns the state at the last maximum of the shimmy angle and the time between
-    its last two maxima. Raises `ArgumentError` when the run shows no oscillation.
+    Runs `t_settle` seconds; while the oscillation is still growing (its peak over the last
+    quarter exceeds that of the third quarter by more than 2 %) it runs on from where it
+    stopped, up to `max_restarts` more times. Returns the state at the last maximum of the
+    shimmy angle and the time between its last two maxima.
+
+    Raises:
+        ArgumentError: when the run shows no sustained oscillation (it decays, fails, or
+            never oscillates).
     """
     model = NLG5() if model is None else model
-    run = simulate(params, V, model=model, t_final=t_settle, dt_save=2e-4, psi0=psi0, rtol=1e-9, atol=1e-12,
-                   throw=False)
-    a = run[model.angle] - np.asarray(model.equilibrium(params, V))[model.index(model.angle)]
-    tail = run.ts >= 0.5 * t_settle
-    third = tail & (run.ts < 0.75 * t_settle)
-    fourth = run.ts >= 0.75 * t_settle
-    peaks = np.where(tail[1:-1] & (a[1:-1] > a[:-2]) & (a[1:-1] >= a[2:]) & (a[1:-1] > 0))[0] + 1
-    size = np.max(np.abs(a[tail])) if run.ok else 0.0
-    decaying = run.ok and np.max(np.abs(a[fourth])) < 0.98 * np.max(np.abs(a[third]))
-    if not run.ok or len(peaks) < 2 or size < 1e-6 or decaying:
-        raise ArgumentError(
-            "speed", V, "a speed at which the gear settles on a shimmy cycle",
-            f"the time simulation shows no sustained oscillation (status {run.status}, "
-            f"max|{model.angle}| in the second half = {size:.3g}{', decaying' if decaying else ''})",
-        )
+    y_start = None
+    for _ in range(max_restarts + 1):
+        run = simulate(params, V, model=model, t_final=t_settle, dt_save=2e-4, psi0=psi0, y0=y_start,
+                       rtol=1e-9, atol=1e-12, throw=False)
+        a = run[model.angle] - np.asarray(model.equilibrium(params, V))[model.index(model.angle)]
+        tail = run.ts >= 0.5 * t_settle
+        third = tail & (run.ts < 0.75 * t_settle)
+        fourth = run.ts >= 0.75 * t_settle
+        peaks = np.where(tail[1:-1] & (a[1:-1] > a[:-2]) & (a[1:-1] >= a[2:]) & (a[1:-1] > 0))[0] + 1
+        size = np.max(np.abs(a[tail])) if run.ok else 0.0
+        late = np.max(np.abs(a[fourth])) if run.ok else 0.0
+        early = np.max(np.abs(a[third])) if run.ok else 0.0
+        decaying = run.ok and late < 0.98 * early
+        if not run.ok or len(peaks) < 2 or size < 1e-6 or decaying:
+            raise ArgumentError(
+                "speed", V, "a speed at which the gear settles on a shimmy cycle",
+                f"the time simulation shows no sustained oscillation (status {run.status}, "
+                f"max|{model.angle}| in the second half = {size:.3g}{', decaying' if decaying else ''})",
+            )
+        if late <= 1.02 * early:
+            break
+        y_start = run.ys[-1]
     k = peaks[-1]
     return run.ys[k].copy(), float(run.ts[peaks[-1]] - run.ts[peaks[-2]])
 
