@@ -9,6 +9,11 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+from ._cycles import Cycle as Cycle
+from ._cycles import CycleBranch as CycleBranch
+from ._cycles import continue_cycles as continue_cycles
+from ._cycles import cycle_amplitude as cycle_amplitude
+from ._cycles import find_cycle as find_cycle
 from ._errors import ArgumentError as ArgumentError
 from ._errors import ParameterError as ParameterError
 from ._errors import ShimmyError as ShimmyError
