@@ -288,7 +288,7 @@ def test_thota7_crossings_match_published_values():
     rep = res.report()
     assert rep.critical_speeds_mps == pytest.approx([1.432666, 9.765634, 55.777493], abs=1.5e-6)
     assert [c["direction"] for c in rep.crossings] == ["stable", "unstable", "stable"]
-    assert [c["mode"] for c in rep.crossings] == ["delta", "psi", "psi"]  # T7 names no modes
+    assert [c["mode"] for c in rep.crossings] == ["lateral bending", "torsion", "torsion"]
     np.testing.assert_allclose([c["frequency_hz"] * 2 * np.pi for c in rep.crossings], [74.19, 58.03, 59.39],
                                atol=0.006)
     assert rep.unstable_intervals_mps[0] == [0.5, rep.critical_speeds_mps[0]]

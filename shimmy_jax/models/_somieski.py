@@ -78,6 +78,7 @@ class Somieski(GearModel):
     Params: ClassVar[type[Parameters]] = SomieskiParams
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2}
+    mode_names: ClassVar[dict[str, str]] = {"psi": "torsion", "lam": "tire lag"}
     speed_kind: ClassVar[str] = "positive"  # the kappa / V term
 
     def vector_field(self, t, y, args):

@@ -146,6 +146,8 @@ class Thota7(GearModel):
     Params: ClassVar[type[Parameters]] = Thota7Params
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2, "delta": math.pi / 2, "beta": _RAKE_LIMIT}
+    mode_names: ClassVar[dict[str, str]] = {"psi": "torsion", "delta": "lateral bending", "beta": "fore-aft bending",
+                                            "lam": "tire lag"}
     speed_kind: ClassVar[str] = "positive"  # the kappa cos(r_b) / V term
 
     def vector_field(self, t, y, args):

@@ -46,7 +46,8 @@ def run(out: Path, quick: bool = False) -> StudyResult:
 
     fig, axes = plt.subplots(1, 3 if branch is not None else 2, figsize=(17 if branch is not None else 12, 5),
                              constrained_layout=True)
-    styles = {"psi": ("C3", "torsion"), "delta": ("C0", "lateral bending"), "beta": ("C2", "fore-aft bending")}
+    styles = {"torsion": ("C3", "torsion"), "lateral bending": ("C0", "lateral bending"),
+              "fore-aft bending": ("C2", "fore-aft bending")}
     for ax, crit, loads, label in ((axes[0], crit7, loads7, "T7"), (axes[1], crit_s, loads_s, "S")):
         pts = _curve_points(crit, loads)
         for mode in sorted({p[2] for p in pts}):
