@@ -60,7 +60,15 @@ FORMAT_VERSION = 1
 
 
 # ----- the jitted chunk solves ----------------------------------------------------------------------
+# Dopri5's stages run in an inner loop; scan_kind="lax" (a plain lax.scan instead of the default
+# checkpointed loop) cut the lock-step cost per lane-step by about 20 % on this project's CPU
+# (XLA CPU runs every kernel inside a loop with a fixed overhead; fewer, simpler kernels win).
 _SOLVER = diffrax.Dopri5(scan_kind="lax")
+# Lock-step sees the largest error over all lanes, which jumps from step to step; a PI
+# controller (instead of diffrax's default integral-only one) follows it with far fewer
+# rejected steps: on the standard sweep (256 lanes) 18310 steps with 30 rejected instead of
+# 20077 with 2444. The vmap strategy keeps the default, so each lane is exactly `simulate`.
+_LOCKSTEP_PID = dict(pcoeff=0.3, icoeff=0.3)
 def _ode_parts(model: GearModel, params, V, psi0):
     i = model.index(model.angle)
     y0 = model.initial_state(params, V, psi0)
@@ -140,7 +148,7 @@ def _chunk_lockstep(model, params, params_axis, V, runway, runway_axis, build, t
         args=(params, V, runway),
         saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts, fn=lambda t, s, a: s[0][i]),
                                     diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, norm=_lane_max_norm),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol, norm=_lane_max_norm, **_LOCKSTEP_PID),
         max_steps=max_steps,
         throw=False,
     )
