@@ -32,6 +32,7 @@ import math
 import os
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import diffrax
@@ -278,7 +279,9 @@ class SweepResult:
         """One line: cases, failures, the speed band where the amplitude exceeds 1e-3 rad, timing."""
         amp = self.amplitude_rad
         n_fail = int(np.sum(self.status != 0))
-        mean_amp = np.nanmean(amp.reshape(amp.shape[0], -1), axis=1) if np.isfinite(amp).any() else amp[:, 0]
+        with warnings.catch_warnings():  # speeds where every lane failed have no mean
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean_amp = np.nanmean(amp.reshape(amp.shape[0], -1), axis=1)
         band = self.speeds_mps[np.nan_to_num(mean_amp, nan=0.0) > 1e-3]
         band_txt = (f"mean amplitude > 1e-3 rad from {band.min():.4g} to {band.max():.4g} m/s, "
                     f"peak {np.nanmax(amp):.4g} rad" if band.size else "no speed with mean amplitude > 1e-3 rad")
@@ -419,12 +422,12 @@ def sweep(
             window / dt_sample numbers).
         psi0: initial displacement of the model's angle from equilibrium, rad.
         rtol, atol: tolerances of the PID step-size controller.
-        max_steps: solver step limit per lane (lock-step: per chunk); default 10000 per
+        max_steps: solver step limit per lane (lock-step: per chunk); default 25000 per
             simulated second at rtol 1e-6, growing like rtol^(-1/5).
         strategy: "lockstep" (default: one shared step, faster on CPU) or "vmap"
             (independent adaptive solves).
-        chunk_size: lanes per compiled chunk (default: all lanes, at most 1024). Lanes are
-            rounded up to a multiple of the device count; the last chunk is padded.
+        chunk_size: lanes per compiled chunk (default: all lanes in equal chunks of at most
+            1024). Rounded up to a multiple of the device count; the last chunk is padded.
         out_dir: directory for finished chunks; a sweep with the same settings resumes from
             the chunks already there. None: keep everything in memory.
         progress: show a progress bar over chunks on stderr.
@@ -478,7 +481,9 @@ def sweep(
     if strategy not in STRATEGIES:
         raise ArgumentError("strategy", strategy, " or ".join(f"'{s}'" for s in STRATEGIES))
     if max_steps is None:
-        max_steps = int(max(4096, math.ceil(10_000 * t_final * max(1.0, (1e-6 / float(rtol)) ** 0.2))))
+        # A lane of the standard case needs about 5000 steps per simulated second at rtol 1e-6; a
+        # lock-step chunk of fast lanes on the rough runway about 10000. The limit costs no memory.
+        max_steps = int(max(4096, math.ceil(25_000 * t_final * max(1.0, (1e-6 / float(rtol)) ** 0.2))))
     max_steps = _check_int("max_steps", max_steps, 1)
 
     devices = list(jax.devices() if devices is None else devices)
@@ -487,8 +492,8 @@ def sweep(
     n_p = int(np.prod(batch_shape)) if batch_shape else 1
     shape = (speeds_arr.size, realisations, n_p)
     n_lanes = int(np.prod(shape))
-    if chunk_size is None:
-        chunk_size = min(n_lanes, DEFAULT_CHUNK)
+    if chunk_size is None:  # at most DEFAULT_CHUNK lanes, in equal chunks so that little is padded
+        chunk_size = -(-n_lanes // -(-n_lanes // DEFAULT_CHUNK))
     chunk_size = _check_int("chunk_size", chunk_size, 1)
     chunk_size = -(-min(chunk_size, n_lanes) // n_dev) * n_dev  # a multiple of the device count
     n_chunks = -(-n_lanes // chunk_size)
@@ -522,7 +527,8 @@ def sweep(
     if out_path is not None:
         if out_path.exists() and not out_path.is_dir():
             raise ArgumentError("out_dir", str(out_path), "a directory (this path is a file)")
-        _open_out_dir(out_path, settings)
+        if jax.process_index() == 0:
+            _open_out_dir(out_path, settings)
 
     # Lane tables: lane l is (speed i_v, realisation i_r, parameter set i_p), row-major.
     i_v, i_r, i_p = (a.ravel() for a in np.unravel_index(np.arange(n_lanes), shape))
@@ -537,24 +543,24 @@ def sweep(
         sel = np.arange(k * chunk_size, (k + 1) * chunk_size)
         sel = np.where(sel < n_lanes, sel, sel[0])  # pad the last chunk with its first lane
         if n_p == 1:  # one parameter set: pass it once, not per lane (its trigonometry is then shared)
-            p = jax.tree_util.tree_map(lambda a: jax.device_put(a[0], replicated), flat_params)
+            p = jax.tree_util.tree_map(lambda a: _put(a[0], replicated), flat_params)
         else:
-            p = jax.tree_util.tree_map(lambda a: jax.device_put(a[i_p[sel]], lane_sharding), flat_params)
-        V = jax.device_put(speeds_arr[i_v[sel]], lane_sharding)
-        r = jax.device_put(i_r[sel].astype(np.uint32), lane_sharding)
+            p = jax.tree_util.tree_map(lambda a: _put(a[i_p[sel]], lane_sharding), flat_params)
+        V = _put(speeds_arr[i_v[sel]], lane_sharding)
+        r = _put(i_r[sel].astype(np.uint32), lane_sharding)
         return p, V, r
 
     if random_runway and runway_dx is not None:
         keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(seed), r))(
             jnp.arange(realisations, dtype=jnp.uint32))
         table = runway.tabulate(keys, float(speeds_arr.max()) * t_final + 2 * runway_dx, runway_dx)
-        mode, rw = "tabulated", jax.device_put(table, replicated)
+        mode, rw = "tabulated", jax.tree_util.tree_map(lambda a: _put(np.asarray(a), replicated), table)
     elif random_runway:
         mode, rw = "random", runway
     else:
-        mode, rw = "fixed", jax.device_put(runway, replicated)
+        mode, rw = "fixed", jax.tree_util.tree_map(lambda a: _put(np.asarray(a), replicated), runway)
     statics = (model, strategy, mode, rw, None if n_p == 1 else 0)
-    scalars = tuple(jax.device_put(jnp.asarray(x, dt), replicated) for x, dt in
+    scalars = tuple(_put(np.asarray(x, dt), replicated) for x, dt in
                     ((seed, jnp.uint32), (ts, jnp.float64), (psi0, jnp.float64),
                      (rtol, jnp.float64), (atol, jnp.float64)))
 
@@ -585,10 +591,10 @@ def sweep(
     try:
         for k in todo:
             args = (*statics, *chunk_inputs(k), *scalars)
-            out = jax.device_get(compiled(*args, max_steps))
+            out = _fetch(compiled(*args, max_steps))
             n_real = min(chunk_size, n_lanes - k * chunk_size)
             data = {f: np.asarray(out[f])[:n_real] for f in _FIELDS}
-            if out_path is not None:
+            if out_path is not None and jax.process_index() == 0:
                 _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, **d))
             done[k] = data
             bar.update(1)
@@ -617,6 +623,25 @@ def sweep(
         run_s=run_s,
         trajectories=trajectories,
     )
+
+
+def _put(x: np.ndarray, sharding) -> jax.Array:
+    """A global array with `sharding`, built from the full host array every process holds.
+
+    (`make_array_from_callback` places each device's shard; unlike `device_put` it also works
+    when the devices belong to several processes under `jax.distributed`.)
+    """
+    x = np.asarray(x)
+    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+
+
+def _fetch(tree):
+    """The full outputs on the host: gathered from every process when there are several."""
+    if jax.process_count() > 1:
+        from jax.experimental import multihost_utils
+
+        return multihost_utils.process_allgather(tree, tiled=True)
+    return jax.device_get(tree)
 
 
 def _cache_key(statics, args, max_steps, devices):
