@@ -126,6 +126,7 @@ def test_rough_sweep_equals_simulate_with_same_realisation(standard_params):
     assert res.amplitude_rad[0, 0] != res.amplitude_rad[0, 1]
 
 
+@pytest.mark.slow
 def test_same_seed_same_amplitudes_for_any_chunk_size(standard_params):
     """Realisation r's key comes from (seed, r), not from its chunk: the runway is bit-identical
     (tests/test_runway.py) and independent lanes agree to round-off. (XLA's CPU code for a batch
@@ -172,6 +173,7 @@ def test_step_limit_is_reported(standard_params):
     assert np.all(np.isnan(res.amplitude_rad)) and np.all(res.t_end_s < T_FINAL)
 
 
+@pytest.mark.slow
 def test_keep_returns_full_trajectories(standard_params):
     res = sj.sweep(standard_params, [15.0, 30.0], t_final=T_FINAL, window=WINDOW, keep=[(1, 0)], progress=False)
     traj = res.trajectories[(1, 0)]
@@ -328,6 +330,7 @@ def test_cli_sweep_errors_are_one_line(tmp_path, capsys, extra, match):
     assert rc == 2 and match in err and len(err.splitlines()) == 1 and "Traceback" not in err
 
 
+@pytest.mark.slow
 def test_cli_sweep_resumes_and_refuses_changed_settings(tmp_path, capsys):
     out = tmp_path / "s"
     base = ["sweep", "--n-v", "2", "--v-min", "10", "--v-max", "20", "--t-final", "0.6", "--window", "0.3",
