@@ -347,3 +347,49 @@ def test_cli_sweep_resumes_and_refuses_changed_settings(tmp_path, capsys):
     assert "--out" in err and "rtol" in err and "--force" in err
     assert main(base + ["--rtol", "1e-7", "--force"]) == 0
     assert math.isfinite(json.loads((out / "sweep.json").read_text())["settings"]["rtol"])
+
+
+_DISTRIBUTED_SCRIPT = textwrap.dedent("""
+    import json, sys, jax
+    jax.config.update("jax_cpu_collectives_implementation", "gloo")
+    jax.distributed.initialize(coordinator_address=sys.argv[1], num_processes=2, process_id=int(sys.argv[2]))
+    import shimmy_jax as sj
+    assert len(jax.devices()) == 2 and len(jax.local_devices()) == 1
+    p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
+    r = sj.sweep(p, [10.0, 25.0, 40.0, 55.0], sj.RoughRunway(), 2, seed=2, t_final=0.6, window=0.3,
+                 out_dir=sys.argv[3], progress=False)
+    print(json.dumps(r.amplitude_rad.tolist()))
+""")
+
+
+@pytest.mark.slow
+def test_two_processes_with_jax_distributed_equal_one(tmp_path, standard_params):
+    """Two processes on this machine, one CPU device each, joined by jax.distributed (gloo)."""
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    env.pop("XLA_FLAGS", None)
+    out = tmp_path / "chunks"
+    logs = [tmp_path / f"p{i}.txt" for i in range(2)]
+    procs = []
+    for i in range(2):
+        with logs[i].open("w") as fh:
+            procs.append(subprocess.Popen([sys.executable, "-c", _DISTRIBUTED_SCRIPT, f"127.0.0.1:{port}", str(i),
+                                           str(out)], env=env, stdout=fh, stderr=subprocess.STDOUT))
+    try:
+        codes = [p.wait(timeout=300) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+    assert codes == [0, 0], [log.read_text()[-2000:] for log in logs]
+    single = sj.sweep(standard_params, [10.0, 25.0, 40.0, 55.0], sj.RoughRunway(), 2, seed=2, t_final=0.6,
+                      window=0.3, progress=False)
+    for log in logs:
+        got = np.array(json.loads([ln for ln in log.read_text().splitlines() if ln.startswith("[[")][-1]))
+        np.testing.assert_array_equal(got, single.amplitude_rad)
+    assert sorted(p.name for p in out.iterdir()) == ["chunk_000000.npz", "sweep_meta.json"]
