@@ -644,14 +644,17 @@ def _fetch(tree):
     return jax.device_get(tree)
 
 
+def _structure(obj):
+    """A hashable key for a pytree's structure (static fields included) and its leaves' shapes."""
+    leaves, treedef = jax.tree_util.tree_flatten(obj)
+    return treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
+
+
 def _cache_key(statics, args, max_steps, devices):
+    """Chunks of one shape and structure reuse one compiled executable (values are its inputs)."""
     model, strategy, mode, rw, p_axis = statics
-    dyn = jax.tree_util.tree_leaves(args[5:])
-    shapes = tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in dyn)
-    struct = jax.tree_util.tree_structure(args[5:])
-    rw_key = rw if mode == "random" else (type(rw), jax.tree_util.tree_structure(rw),
-                                          tuple(np.shape(x) for x in jax.tree_util.tree_leaves(rw)))
-    return (model, strategy, mode, rw_key, p_axis, str(struct), shapes, max_steps, tuple(d.id for d in devices))
+    return (type(model), _structure(model), strategy, mode, type(rw), _structure(rw), p_axis,
+            _structure(args[5:]), max_steps, tuple(d.id for d in devices))
 
 
 def _keep_trajectories(model, params, speeds, runway, keep, seed, t_final, psi0, rtol, atol, max_steps,
