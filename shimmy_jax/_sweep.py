@@ -366,15 +366,47 @@ def _open_out_dir(out_dir: Path, meta: dict) -> None:
         _write_atomic(meta_path, lambda fh: fh.write(text))
 
 
+def _acquire_lock(out_dir: Path):
+    """An exclusive lock on `out_dir/.sweep.lock`, held while the returned file stays open.
+
+    A second sweep pointed at the same directory is refused instead of interleaving its chunks.
+    """
+    import fcntl
+
+    fh = open(out_dir / ".sweep.lock", "a+")  # noqa: SIM115 (kept open: it holds the lock)
+    try:
+        fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        fh.close()
+        raise ArgumentError("out_dir", str(out_dir), "a directory no other running sweep is writing to",
+                            "another sweep holds its lock (.sweep.lock): wait for it or use another"
+                            " directory") from None
+    return fh
+
+
+def _digest(data: dict) -> np.ndarray:
+    """SHA-256 of a chunk's fields, stored beside them and checked on reading."""
+    h = hashlib.sha256()
+    for f in _FIELDS:
+        a = np.ascontiguousarray(data[f])
+        h.update(f.encode())
+        h.update(str(a.dtype).encode())
+        h.update(a.tobytes())
+    return np.frombuffer(h.digest(), dtype=np.uint8)
+
+
 def _chunk_path(out_dir: Path, k: int) -> Path:
     return out_dir / f"chunk_{k:06d}.npz"
 
 
 def _load_chunk(path: Path, n: int) -> dict | None:
     try:
-        with np.load(path) as z:
+        with open(path, "rb") as fh, np.load(fh) as z:
             data = {f: z[f] for f in _FIELDS}
-    except Exception:  # a damaged file (e.g. a disk error): recompute the chunk
+            digest = z["sha256"]
+    except Exception:  # a damaged or foreign file (e.g. a disk error): recompute the chunk
+        return None
+    if not np.array_equal(digest, _digest(data)):  # damaged contents: never read as data
         return None
     return data if all(v.shape == (n,) for v in data.values()) else None
 
@@ -523,12 +555,16 @@ def sweep(
         "strategy": strategy,
         "chunk_size": chunk_size,
     }
+    if keep:
+        _check_keep_size(keep, t_final, model)
     out_path = None if out_dir is None else Path(out_dir)
+    lock = None
     if out_path is not None:
         if out_path.exists() and not out_path.is_dir():
             raise ArgumentError("out_dir", str(out_path), "a directory (this path is a file)")
         if jax.process_index() == 0:
             _open_out_dir(out_path, settings)
+            lock = _acquire_lock(out_path)  # released when `lock` is closed at the end (or collected)
 
     # Lane tables: lane l is (speed i_v, realisation i_r, parameter set i_p), row-major.
     i_v, i_r, i_p = (a.ravel() for a in np.unravel_index(np.arange(n_lanes), shape))
@@ -595,11 +631,13 @@ def sweep(
             n_real = min(chunk_size, n_lanes - k * chunk_size)
             data = {f: np.asarray(out[f])[:n_real] for f in _FIELDS}
             if out_path is not None and jax.process_index() == 0:
-                _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, **d))
+                _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, sha256=_digest(d), **d))
             done[k] = data
             bar.update(1)
     finally:
         bar.close()
+        if lock is not None:
+            lock.close()
     run_s = time.perf_counter() - t_run0
 
     full = {f: np.concatenate([done[k][f] for k in range(n_chunks)]) for f in _FIELDS}
@@ -655,6 +693,24 @@ def _cache_key(statics, args, max_steps, devices):
     model, strategy, mode, rw, p_axis = statics
     return (type(model), _structure(model), strategy, mode, type(rw), _structure(rw), p_axis,
             _structure(args[5:]), max_steps, tuple(d.id for d in devices))
+
+
+def _check_keep_size(keep, t_final: float, model) -> None:
+    """Refuses, before any work, full trajectories that would not fit in half the machine's memory."""
+    try:
+        n_keep = len(keep)
+    except TypeError:
+        raise ArgumentError("keep", keep, "a list of (speed index, realisation index) pairs") from None
+    n_grid = int(round(t_final / 1e-3)) + 1
+    need = n_keep * n_grid * model.n_states * 8
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (ValueError, OSError, AttributeError):
+        total = 16 * 2**30
+    if need > total / 2:
+        raise ArgumentError("keep", f"{n_keep} trajectories", f"at most {total / 2 / 2**30:.1f} GiB of trajectories "
+                            "(half this machine's memory)",
+                            f"estimated {need / 2**30:.1f} GiB ({n_keep} x {n_grid} samples x {model.n_states} states)")
 
 
 def _keep_trajectories(model, params, speeds, runway, keep, seed, t_final, psi0, rtol, atol, max_steps,

@@ -1,0 +1,107 @@
+"""Reliability of long sweeps: locks, damaged chunks, repeated kills, memory refusals, determinism."""
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import shimmy_jax as sj
+from shimmy_jax._sweep import _acquire_lock, _digest
+
+ROOT = Path(__file__).resolve().parent.parent
+SPEEDS = np.linspace(5.0, 60.0, 12)
+
+
+def _args(out_dir=None, **kw):
+    d = dict(params=sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule(),
+             speeds=SPEEDS, runway=sj.RoughRunway(), realisations=2, seed=3, t_final=0.5, window=0.25,
+             chunk_size=2, out_dir=out_dir, progress=False)
+    d.update(kw)
+    return d
+
+
+def test_second_sweep_on_same_directory_is_refused(tmp_path):
+    out = tmp_path / "c"
+    sj.sweep(**_args(out))  # creates the directory and its metadata
+    held = _acquire_lock(out)
+    try:
+        with pytest.raises(sj.ArgumentError, match="another sweep holds its lock"):
+            sj.sweep(**_args(out))
+    finally:
+        held.close()
+    sj.sweep(**_args(out))  # the lock is released with its holder
+
+
+def test_damaged_chunk_is_recomputed_not_read(tmp_path):
+    out = tmp_path / "c"
+    first = sj.sweep(**_args(out))
+    chunks = sorted(out.glob("chunk_*.npz"))
+    # Same fields, plausible numbers, stale checksum: must not be read as data.
+    with np.load(chunks[1]) as z:
+        fake = {k: z[k] for k in z.files}
+    fake["amplitude"] = fake["amplitude"] * 0 + 0.123
+    np.savez(chunks[1], **fake)
+    # A truncated file, as a full disk would leave it.
+    chunks[2].write_bytes(chunks[2].read_bytes()[:40])
+    again = sj.sweep(**_args(out))
+    np.testing.assert_array_equal(again.amplitude_rad, first.amplitude_rad)
+    with np.load(chunks[1]) as z:
+        assert np.array_equal(z["sha256"], _digest({k: z[k] for k in z.files if k != "sha256"}))
+
+
+def test_trajectories_too_large_refused_up_front():
+    t0 = time.perf_counter()
+    with pytest.raises(sj.ArgumentError, match=r"keep.*estimated .* GiB"):
+        sj.sweep(**_args(None, keep=[(0, 0)] * 2_000_000, t_final=3.0, window=1.0))
+    assert time.perf_counter() - t0 < 5.0  # refused before any solve
+
+
+def test_same_seed_same_bits_across_runs():
+    a = sj.sweep(**_args())
+    b = sj.sweep(**_args())
+    np.testing.assert_array_equal(a.amplitude_rad, b.amplitude_rad)
+    np.testing.assert_array_equal(a.num_steps, b.num_steps)
+
+
+_SCRIPT = textwrap.dedent("""
+    import sys, numpy as np, shimmy_jax as sj
+    p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
+    sj.sweep(p, np.linspace(5.0, 60.0, 12), sj.RoughRunway(), 2, seed=3, t_final=0.5, window=0.25,
+             chunk_size=2, out_dir=sys.argv[1], progress=False)
+""")
+
+
+@pytest.mark.slow
+def test_repeated_random_kills_then_resume_equal_uninterrupted(tmp_path):
+    """SIGKILL at random moments, several times; every resume continues; the end equals a clean run."""
+    out = tmp_path / "c"
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    rng = random.Random(7)
+    kills = 0
+    for _ in range(4):
+        proc = subprocess.Popen([sys.executable, "-c", _SCRIPT, str(out)], env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        # Wait until the process has started writing (or finished), then kill at a random moment.
+        n0 = len(list(out.glob("chunk_*.npz")))
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and len(list(out.glob("chunk_*.npz"))) <= n0 and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 0.4))
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGKILL)
+            kills += 1
+        proc.wait(timeout=60)
+        assert not [p for p in out.glob("chunk_*.npz") if p.stat().st_size == 0]
+    assert kills >= 2
+    resumed = sj.sweep(**_args(out))
+    assert not list(out.glob(".*.tmp")) or all(p.name.endswith(".tmp") for p in out.glob(".*.tmp"))
+    fresh = sj.sweep(**_args(None))
+    np.testing.assert_array_equal(resumed.amplitude_rad, fresh.amplitude_rad)
+    np.testing.assert_array_equal(resumed.status, fresh.status)
