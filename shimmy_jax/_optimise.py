@@ -169,7 +169,7 @@ class TuneResult:
     def summary(self) -> str:
         state = "converged" if self.converged else "NOT converged"
         return (f"tune-damper {state}: C_psi = {self.C_psi:.6g} N m s/rad, K_psi = {self.K_psi:.6g} N m/rad, "
-                f"largest real part {self.max_real_part:.4g} 1/s (required <= {-self.margin:.4g}) at "
+                f"largest real part {self.max_real_part:.4g} 1/s (required <= {0.0 - self.margin:.4g}) at "
                 f"{self.worst_speed_mps:.4g} m/s, F_z = {self.worst_load_n:.6g} N; {self.iterations} optax "
                 f"iterations (smooth phase ended at C_psi = {self.smooth_C_psi:.6g}, K_psi = "
                 f"{self.smooth_K_psi:.6g}), {len(self.bisection)} bisection checks. {self.message}")

@@ -11,7 +11,7 @@ import argparse
 import json
 import sys
 
-from . import _cli_cycles, _cli_reproduce, _cli_stability, _cli_sweep
+from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_stability, _cli_sweep
 from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
 from ._errors import ShimmyError
 
@@ -94,6 +94,7 @@ COMMANDS = [
     _cli_stability.register,
     _cli_cycles.register,
     _cli_reproduce.register,
+    _cli_optimise.register,
 ]
 
 

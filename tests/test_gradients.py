@@ -11,12 +11,15 @@ coefficient c1, c3; geometry n, sigma. Speeds: 5 m/s (stable: the response decay
 30 m/s (inside the standard case's unstable band 10.25-58.3 m/s: it grows).
 """
 
+import json
+
 import jax
 import numpy as np
 import pytest
 
 import shimmy_jax as sj
 from shimmy_jax._gradients import AmplitudeSettings, amplitude, amplitude_gradients
+from shimmy_jax.cli import main
 
 KEYS = ("K_psi", "K_t", "C_psi", "C_t", "M_u", "c1", "c3", "n", "sigma")
 SPEEDS = (5.0, 30.0)
@@ -118,3 +121,25 @@ def test_bad_settings():
         AmplitudeSettings(t_final=1.0, window=2.0)
     with pytest.raises(sj.ArgumentError, match="measure"):
         AmplitudeSettings(measure="rms")
+
+
+@pytest.mark.slow
+def test_cli_sensitivity_json(tmp_path, capsys, standard):
+    argv = ["sensitivity", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--speed-kmh", "108",
+            "--t-final", "0.6", "--window", "0.2", "--v-min", "1", "--v-max", "80", "--json"]
+    assert main(argv) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert set(obj) == {"amplitude_rad", "d_amplitude", "critical_speeds_mps", "d_critical_speeds"}
+    assert set(obj["d_amplitude"]) == set(sj.NLG5Params.keys())
+    assert obj["critical_speeds_mps"] == pytest.approx([10.250, 58.301], abs=2e-3)
+    assert len(obj["d_critical_speeds"]) == 2
+    s = AmplitudeSettings(t_final=0.6, window=0.2)
+    assert obj["amplitude_rad"] == pytest.approx(float(amplitude(standard, 30.0, settings=s)), rel=1e-9)
+    fd = fd_gradient(standard, 30.0, "C_psi", settings=s)
+    assert obj["d_amplitude"]["C_psi"] == pytest.approx(fd, rel=1e-3)
+    # d V_c / d C_psi against a finite difference of the critical speeds themselves (h = 1e-3 N m s/rad)
+    h = 1e-3
+    up = sj.critical_speeds(sj.NLG5(), standard.replace(C_psi=15 + h), 1.0, 80.0).report().critical_speeds_mps
+    dn = sj.critical_speeds(sj.NLG5(), standard.replace(C_psi=15 - h), 1.0, 80.0).report().critical_speeds_mps
+    for j in range(2):
+        assert obj["d_critical_speeds"][j]["C_psi"] == pytest.approx((up[j] - dn[j]) / (2 * h), rel=1e-3)

@@ -7,6 +7,8 @@ bounded scalar maximisation (scipy), and a bisection on C_psi written in this fi
 """
 
 
+import json
+
 import numpy as np
 import pytest
 from reference_nlg5 import TABLE1, rhs
@@ -14,6 +16,7 @@ from scipy.optimize import minimize_scalar
 
 import shimmy_jax as sj
 from shimmy_jax._optimise import max_real_part_check, tune_damper
+from shimmy_jax.cli import main
 
 STANDARD = dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81)
 
@@ -84,6 +87,7 @@ def test_tuned_design_is_stable_on_a_fine_grid(tuned):
     assert np_worst(dict(STANDARD, C_psi=0.99 * tuned.C_psi), 1.0, 80.0) > 0
 
 
+@pytest.mark.slow
 def test_margin_is_met_and_costs_damping(standard, tuned):
     r = tune_damper(sj.NLG5(), standard, 1.0, 80.0, margin=0.2, iterations=60)
     assert r.converged and r.C_psi > tuned.C_psi
@@ -98,6 +102,7 @@ def test_impossible_margin_is_reported_not_converged(standard):
     assert r.max_real_part > -0.6
 
 
+@pytest.mark.slow
 def test_load_range_needs_more_damping(standard, tuned):
     r = tune_damper(sj.NLG5(), standard, 1.0, 80.0, fz_range=(6000.0, 12000.0), iterations=60)
     assert r.converged and r.C_psi >= tuned.C_psi
@@ -120,3 +125,28 @@ def test_check_agrees_with_numpy(standard):
 def test_bad_arguments_name_the_argument(standard, kw, key):
     with pytest.raises(sj.ArgumentError, match=key.replace("-", r"\-")):
         tune_damper(sj.NLG5(), standard, 1.0, 80.0, **kw)
+
+
+def test_cli_tune_damper_json_and_files(tmp_path, capsys, tuned):
+    out = tmp_path / "tune"
+    argv = ["tune-damper", "--set", "K_psi=20000", "--set", "C_psi=15", "--set", "M_s=750", "--load-rule",
+            "--v-min", "1", "--v-max", "80", "--iterations", "40", "--out", str(out), "--json"]
+    assert main(argv) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert set(obj) == {"C_psi", "K_psi", "max_real_part", "iterations", "converged"}
+    assert obj["converged"] is True and obj["iterations"] == 40 and obj["K_psi"] == 20000.0
+    assert obj["C_psi"] == pytest.approx(tuned.C_psi, rel=2e-4) and obj["max_real_part"] <= 0
+    for name in ("tuning.png", "tuning_log.csv", "tuning.json", "tuned_params.toml"):
+        assert (out / name).exists()
+    assert main(argv) == 2  # files exist: refused without --force
+    assert "--force" in capsys.readouterr().err
+
+
+def test_cli_tune_damper_failure_exit_status(capsys):
+    argv = ["tune-damper", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--margin", "0.6",
+            "--iterations", "5", "--json"]
+    assert main(argv) == 1
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["converged"] is False
+    assert main(["tune-damper", "--fz-min", "8000"]) == 2
+    assert "--fz-min/--fz-max" in capsys.readouterr().err

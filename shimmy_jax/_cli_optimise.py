@@ -1,0 +1,169 @@
+"""`shimmy-jax sensitivity`, `tune-damper` and `calibrate`: gradients and optimisation."""
+
+from __future__ import annotations
+
+import json
+import sys
+
+import numpy as np
+
+from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
+from ._errors import ArgumentError
+
+__all__ = ["register"]
+
+
+# ----- sensitivity ----------------------------------------------------------------------------------
+def _cmd_sensitivity(args) -> int:
+    from ._gradients import AmplitudeSettings, amplitude_gradients
+    from ._params import parse_number
+    from ._stability import check_speed_range, critical_speed_sensitivities, critical_speeds
+
+    model, params = load_model_and_params(args)
+    speed = parse_number("--speed-kmh", str(args.speed_kmh), "positive", "km/h") / 3.6
+    v_min, v_max = check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
+    settings = AmplitudeSettings(t_final=args.t_final, window=args.window, measure=args.measure)
+    files = ["sensitivity.png", "sensitivity.json"]
+    out = prepare_out(args.out, files, args.force) if args.out else None
+    g = amplitude_gradients(params, (speed,), model=model, settings=settings, mode=args.mode)
+    if not g.ok:
+        from ._simulate import STATUS_MESSAGES
+
+        raise ArgumentError("--speed-kmh", args.speed_kmh, "a speed whose run completes",
+                            f"the solve failed: {STATUS_MESSAGES[int(g.status[0, 0])]}")
+    amp = float(g.amplitude_rad[0, 0])
+    d_amp = g.as_dict()
+    report = critical_speeds(model, params, v_min, v_max).report()
+    crit = report.critical_speeds_mps
+    d_crit = critical_speed_sensitivities(model, params, crit) if crit else []
+    keys = list(g.keys)
+    values = {k: float(getattr(params, k)) for k in keys}
+    amp_norm = np.array([d_amp[k] * values[k] / amp for k in keys])
+    crit_norm = [np.array([d[k] * values[k] / v for k in keys]) for d, v in zip(d_crit, crit)]
+    result = {"amplitude_rad": amp, "d_amplitude": d_amp, "critical_speeds_mps": crit, "d_critical_speeds": d_crit}
+    if out is not None:
+        from ._plot_optimise import plot_sensitivity
+        from ._plotting import save_figure
+
+        save_figure(plot_sensitivity(keys, amp_norm, crit_norm, crit, speed, amp), out / "sensitivity.png")
+        meta = dict(result, speed_mps=speed, measure=settings.measure, t_final_s=settings.t_final,
+                    window_s=settings.window, mode=args.mode)
+        (out / "sensitivity.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    inside = report.unstable_intervals_mps and any(lo <= speed <= hi for lo, hi in report.unstable_intervals_mps)
+    where = ("inside an unstable band: a growing or saturated shimmy" if inside
+             else "straight running is stable here: A is the decaying response to psi0")
+    print(f"{settings.measure} amplitude of psi over the last {settings.window:g} s of a {settings.t_final:g} s run "
+          f"at {speed:.6g} m/s ({speed * 3.6:.6g} km/h): A = {amp:.6g} rad ({where}); "
+          f"gradient by {args.mode} mode in {g.run_s:.3g} s (compile {g.compile_s:.3g} s)")
+    print(f"{'parameter':>10} {'value':>12} {'dlnA/dlnp':>11} " + " ".join(
+        f"{'dlnVc/dlnp@' + format(v, '.4g'):>17}" for v in crit))
+    for i in np.argsort(-np.abs(amp_norm)):
+        k = keys[i]
+        print(f"{k:>10} {values[k]:12.5g} {amp_norm[i]:11.4g} " + " ".join(f"{c[i]:17.4g}" for c in crit_norm))
+    print(f"critical speeds in {v_min:g}-{v_max:g} m/s: " +
+          (", ".join(f"{v:.6g} m/s ({v * 3.6:.5g} km/h)" for v in crit) or "none"))
+    if out is not None:
+        print(f"wrote {out}/")
+    return 0
+
+
+# ----- tune-damper ------------------------------------------------------------------------------------
+def _parse_free(text: str) -> tuple[str, ...]:
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def _cmd_tune(args) -> int:
+    import jax.numpy as jnp
+
+    from ._optimise import _abscissa_grid, tune_damper
+
+    model, params = load_model_and_params(args)
+    if (args.fz_min is None) != (args.fz_max is None):
+        raise ArgumentError("--fz-min/--fz-max", (args.fz_min, args.fz_max), "both or neither (N)")
+    fz = None if args.fz_min is None else (args.fz_min, args.fz_max)
+    free = _parse_free(args.free)
+    k_bounds = None if args.k_min is None and args.k_max is None else (args.k_min, args.k_max)
+    files = ["tuning.png", "tuning_log.csv", "tuning.json", "tuned_params.toml"]
+    out = prepare_out(args.out, files, args.force) if args.out else None
+    r = tune_damper(model, params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
+                    c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations)
+    if out is not None:
+        from ._plot_optimise import plot_tuning
+        from ._plotting import save_figure
+
+        loads = np.array([float(params.F_z)]) if fz is None else np.linspace(fz[0], fz[1], 5 if fz[1] > fz[0] else 1)
+        speeds = np.linspace(args.v_min, args.v_max, 300)
+        before = np.asarray(_abscissa_grid(model, params, jnp.asarray(speeds), jnp.asarray(loads)))
+        after = np.asarray(_abscissa_grid(model, r.params, jnp.asarray(speeds), jnp.asarray(loads)))
+        save_figure(plot_tuning(r, speeds, before, after, loads), out / "tuning.png")
+        with (out / "tuning_log.csv").open("w", encoding="utf-8") as fh:
+            fh.write("iteration,objective [-],soft max real part [1/s],C_psi [N m s/rad],K_psi [N m/rad],skipped\n")
+            for e in r.log:
+                fh.write(f"{e['iteration']},{e['objective']!r},{e['soft_max_real_part']!r},{e['C_psi']!r},"
+                         f"{e['K_psi']!r},{int(e['skipped'])}\n")
+        meta = json.loads(r.to_json())
+        meta.update(message=r.message, worst_speed_mps=r.worst_speed_mps, worst_load_n=r.worst_load_n,
+                    margin=r.margin, bisection=[list(b) for b in r.bisection])
+        (out / "tuning.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+        r.params.write_toml(out / "tuned_params.toml")
+    if args.json:
+        print(r.to_json())
+    else:
+        print(r.summary())
+        if out is not None:
+            print(f"wrote {out}/")
+    if not r.converged:
+        print(f"shimmy-jax tune-damper: {r.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "sensitivity", help="normalised sensitivities of the shimmy amplitude and of the critical speeds",
+        description="Differentiate the shimmy amplitude of one run (through the Diffrax solve) and every critical "
+        "speed (implicit differentiation of the Hopf condition) with respect to every parameter. The table shows "
+        "the normalised sensitivities d ln A / d ln p and d ln V_c / d ln p sorted by |d ln A / d ln p|; --json "
+        "prints the raw derivatives in SI units; --out writes a bar chart and the JSON.",
+    )
+    add_model_options(p)
+    p.add_argument("--speed-kmh", type=float, default=100.0, help="speed of the amplitude, km/h (default: 100)")
+    p.add_argument("--t-final", type=float, default=3.0, help="run length, s (default: 3)")
+    p.add_argument("--window", type=float, default=1.0, help="final window of the amplitude, s (default: 1)")
+    p.add_argument("--measure", default="smooth", choices=("smooth", "steady"),
+                   help="amplitude: smooth = sqrt(2) RMS (default), steady = peak |psi| over the window")
+    p.add_argument("--mode", default="reverse", choices=("reverse", "forward"),
+                   help="reverse (checkpointed adjoint, default: cheaper for all parameters) or forward mode")
+    p.add_argument("--v-min", type=float, default=0.5, help="lowest speed of the critical-speed search, m/s (0.5)")
+    p.add_argument("--v-max", type=float, default=90.0, help="highest speed of the critical-speed search, m/s (90)")
+    p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
+    add_out_options(p, None)
+    p.set_defaults(func=_cmd_sensitivity)
+
+    p = sub.add_parser(
+        "tune-damper", help="smallest torsional damping C_psi free of shimmy over a speed and load range",
+        description="Find the smallest C_psi (optionally with K_psi within --k-min/--k-max) for which the largest "
+        "real part of the straight-running eigenvalues is <= -margin at every speed in [--v-min, --v-max] (m/s) "
+        "and every load F_z in [--fz-min, --fz-max] (N; without them F_z stays as the parameters give it). "
+        "An optax (Adam) phase on a soft maximum of the eigenvalues' real parts with a penalty is followed by a "
+        "bisection on C_psi checked on a fine speed grid, so the answer is verified stable. Exit status 1 when "
+        "no design inside the bounds is stable.",
+    )
+    add_model_options(p)
+    p.add_argument("--v-min", type=float, default=1.0, help="lowest speed, m/s (default: 1)")
+    p.add_argument("--v-max", type=float, default=80.0, help="highest speed, m/s (default: 80)")
+    p.add_argument("--fz-min", type=float, default=None, help="lowest static load F_z, N (default: as given)")
+    p.add_argument("--fz-max", type=float, default=None, help="highest static load F_z, N (default: as given)")
+    p.add_argument("--margin", type=float, default=0.0, help="required margin, 1/s: max Re lambda <= -margin (0)")
+    p.add_argument("--free", default="C_psi", help="parameters to vary: C_psi (default) or C_psi,K_psi")
+    p.add_argument("--c-min", type=float, default=0.1, help="lower bound of C_psi, N m s/rad (default: 0.1)")
+    p.add_argument("--c-max", type=float, default=2000.0, help="upper bound of C_psi, N m s/rad (default: 2000)")
+    p.add_argument("--k-min", type=float, default=None, help="lower bound of K_psi, N m/rad (needed with K_psi free)")
+    p.add_argument("--k-max", type=float, default=None, help="upper bound of K_psi, N m/rad (needed with K_psi free)")
+    p.add_argument("--iterations", type=int, default=200, help="optax iterations (default: 200)")
+    p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
+    add_out_options(p, None)
+    p.set_defaults(func=_cmd_tune)
