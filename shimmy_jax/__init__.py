@@ -18,6 +18,7 @@ from ._metrics import steady_amplitude as steady_amplitude
 from ._params import G_STANDARD as G_STANDARD
 from ._params import Parameters as Parameters
 from ._params import ParamInfo as ParamInfo
+from ._presets import preset as preset
 from ._runway import FlatRunway as FlatRunway
 from ._runway import HarmonicRunway as HarmonicRunway
 from ._runway import MeasuredRunway as MeasuredRunway

@@ -16,6 +16,8 @@ def add_model_options(p: argparse.ArgumentParser) -> None:
     g.add_argument("--model", default="nlg5", help="gear model (default: nlg5, the paper's five-DOF gear)")
     g.add_argument("--variant", default="reference", choices=("reference", "printed"),
                    help="nlg5 equations: the spec's reference form (default) or the paper's print")
+    g.add_argument("--preset", metavar="NAME", default=None,
+                   help="start from a shipped parameter preset instead of the defaults (paper-calibrated)")
     g.add_argument("--params", metavar="FILE", help="TOML parameter file (SI units); unset keys keep their defaults")
     g.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
                    help="override one parameter (SI units), repeatable, e.g. --set K_psi=20000")
@@ -37,6 +39,12 @@ def load_model_and_params(args):
     options = {"variant": args.variant} if args.model == "nlg5" else {}
     model = get_model(args.model, **options)
     params = model.Params.defaults()
+    if getattr(args, "preset", None):
+        from ._presets import PRESETS, preset
+
+        if args.preset in PRESETS and PRESETS[args.preset][0] != model.name:
+            raise ArgumentError("--preset", args.preset, f"a preset of model '{model.name}'")
+        params = preset(args.preset)
     if args.params:
         params = model.Params.from_toml(args.params, base=params)
     params = params.replace(**model.Params.parse_overrides(args.set))

@@ -121,6 +121,36 @@ def _cmd_tune(args) -> int:
     return 0
 
 
+# ----- calibrate ------------------------------------------------------------------------------------
+def _cmd_calibrate(args) -> int:
+    from importlib import resources
+
+    from ._calibrate import calibrate, load_targets
+
+    model, params = load_model_and_params(args)
+    targets = args.targets or str(resources.files("shimmy_jax").joinpath("presets", "paper_targets.toml"))
+    cases, free = load_targets(targets, model)
+    files = ["calibration.json", "calibrated_params.toml"]
+    out = prepare_out(args.out, files, args.force) if args.out else None
+    r = calibrate(model, params, cases, free, fit_amplitudes=not args.no_amplitudes, v_min=args.v_min,
+                  v_max=args.v_max, max_steps=args.max_steps)
+    if out is not None:
+        (out / "calibration.json").write_text(json.dumps(json.loads(r.to_json()), indent=1) + "\n",
+                                              encoding="utf-8")
+        r.params.write_toml(out / "calibrated_params.toml")
+    if args.json:
+        print(r.to_json())
+    else:
+        print(f"calibration of {', '.join(free)} against {targets}:")
+        print(r.table())
+        if out is not None:
+            print(f"wrote {out}/")
+    if not r.converged:
+        print("shimmy-jax calibrate: the least-squares solver did not converge (see the message)", file=sys.stderr)
+        return 1
+    return 0
+
+
 def register(sub) -> None:
     p = sub.add_parser(
         "sensitivity", help="normalised sensitivities of the shimmy amplitude and of the critical speeds",
@@ -167,3 +197,23 @@ def register(sub) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
     add_out_options(p, None)
     p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser(
+        "calibrate", help="fit parameters to target critical speeds and amplitudes (least squares)",
+        description="Fit the parameters listed in the targets file's [free] table (with their bounds) to its "
+        "cases' target critical speeds and limit-cycle amplitudes by Levenberg-Marquardt (optimistix) with "
+        "exact derivatives, starting from the parameters given by --preset/--params/--set. Prints the fitted "
+        "values and the residual of every target, checked by a full critical-speed scan and a fresh limit-cycle "
+        "search. Default targets: the paper's bands and amplitudes (shimmy_jax/presets/paper_targets.toml).",
+    )
+    add_model_options(p)
+    p.add_argument("--targets", metavar="FILE", default=None,
+                   help="TOML or JSON target file (default: the paper's, shipped with the package)")
+    p.add_argument("--no-amplitudes", action="store_true",
+                   help="fit the critical speeds only (amplitudes are still reported)")
+    p.add_argument("--v-min", type=float, default=0.5, help="lowest speed of the scans, m/s (default: 0.5)")
+    p.add_argument("--v-max", type=float, default=90.0, help="highest speed of the scans, m/s (default: 90)")
+    p.add_argument("--max-steps", type=int, default=60, help="least-squares steps per restart (default: 60)")
+    p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
+    add_out_options(p, None)
+    p.set_defaults(func=_cmd_calibrate)
