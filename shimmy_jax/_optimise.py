@@ -1,5 +1,8 @@
 """Design optimisation with optax: damper tuning on the eigenvalues, robust amplitude minimisation.
 
+Robust amplitude minimisation (`robust_minimise`) is described in its docstring and in
+docs/optimisation.md; the rest of this note is about damper tuning.
+
 Damper tuning (`tune_damper`) looks for the smallest torsional damping C_psi
 (optionally with the torsional stiffness K_psi, inside user bounds) for which
 straight running is stable with a margin over a speed range and a load range:
@@ -397,6 +400,7 @@ def robust_minimise(
     iterations: int = 20,
     learning_rate: float = 0.1,
     mode: str = "forward",
+    figure=None,
 ) -> RobustResult:
     """Minimises the expected peak amplitude over a speed band and runway realisations with optax.
 
@@ -418,6 +422,7 @@ def robust_minimise(
         iterations: Adam iterations.
         learning_rate: Adam step on log(p).
         mode: "forward" or "reverse" differentiation (see `amplitude_gradients`).
+        figure: path of a PNG to write: amplitude versus speed before and after, and the convergence.
 
     Returns:
         `RobustResult`.
@@ -474,7 +479,13 @@ def robust_minimise(
         log.append(entry)
     final = params.replace(**{k: float(x) for k, x in zip(keys, np.exp(np.asarray(u)))})
     _, _, _, a1 = evaluate(u)
-    return RobustResult(keys=keys, start={k: float(getattr(params, k)) for k in keys},
+    result = RobustResult(keys=keys, start={k: float(getattr(params, k)) for k in keys},
                         final={k: float(getattr(final, k)) for k in keys}, bounds=dict(bounds), speeds_mps=v,
                         amplitude_before=a0, amplitude_after=a1, objective_before=float(np.mean(a0)),
                         objective_after=float(np.mean(a1)), log=log, params=final, settings=settings)
+    if figure is not None:
+        from ._plot_optimise import plot_robust
+        from ._plotting import save_figure
+
+        save_figure(plot_robust(result), figure)
+    return result

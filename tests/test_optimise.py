@@ -150,3 +150,33 @@ def test_cli_tune_damper_failure_exit_status(capsys):
     assert obj["converged"] is False
     assert main(["tune-damper", "--fz-min", "8000"]) == 2
     assert "--fz-min/--fz-max" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_robust_minimisation_lowers_the_expected_amplitude(standard, tmp_path):
+    import jax
+
+    from shimmy_jax._gradients import AmplitudeSettings
+    from shimmy_jax._optimise import robust_minimise
+
+    rough = sj.RoughRunway(n_harmonics=16)
+    runways = [rough.realise(jax.random.PRNGKey(1))]
+    settings = AmplitudeSettings(t_final=1.0, window=0.3, psi0=0.05, rtol=1e-7, atol=1e-9, measure="steady")
+    bounds = {"K_psi": (1.5e4, 3e4), "C_psi": (10.0, 20.0)}
+    r = robust_minimise(sj.NLG5(), standard, (20.0, 40.0), runways, bounds, settings=settings, iterations=4,
+                        learning_rate=0.1, figure=tmp_path / "robust.png")
+    assert r.objective_after < r.objective_before
+    assert all(bounds[k][0] <= r.final[k] <= bounds[k][1] for k in bounds)
+    assert (tmp_path / "robust.png").exists()
+    # the reported amplitudes are those of independent single runs at the final design
+    run = sj.simulate(r.params, 40.0, runway=runways[0], ts=settings.save_times, psi0=0.05, rtol=1e-7, atol=1e-9)
+    assert r.amplitude_after[1, 0] == pytest.approx(float(sj.steady_amplitude(run["psi"][1:])), rel=1e-9)
+
+
+def test_robust_minimisation_refuses_a_failing_start(standard):
+    from shimmy_jax._gradients import AmplitudeSettings
+    from shimmy_jax._optimise import robust_minimise
+
+    settings = AmplitudeSettings(t_final=0.5, window=0.2, max_steps=20)
+    with pytest.raises(sj.ArgumentError, match="lane"):
+        robust_minimise(sj.NLG5(), standard, (30.0,), [sj.FlatRunway()], {"C_psi": (5.0, 50.0)}, settings=settings)
