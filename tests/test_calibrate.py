@@ -6,6 +6,7 @@ written here (to 1e-7 m/s), not the code under test.
 """
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -81,7 +82,7 @@ def test_band_fit_reproduces_targets_by_independent_scan(tmp_path):
 def test_preset_loads_and_is_what_the_docs_say():
     p = sj.preset("paper-calibrated")
     assert isinstance(p, sj.NLG5Params)
-    text = open("docs/calibration.md", encoding="utf-8").read()
+    text = (Path(__file__).resolve().parents[1] / "docs" / "calibration.md").read_text(encoding="utf-8")
     for k in ("K_psi", "C_psi", "I_p", "n"):
         assert f"{float(getattr(p, k)):.6g}" in text
     # Everything else is Table 1 / the spec defaults.
