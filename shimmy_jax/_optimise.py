@@ -291,7 +291,8 @@ def tune_damper(
             break
         updates, state = opt.update(jnp.asarray(g), state, u)
         u = jnp.clip(optax.apply_updates(u, updates), u_lo, u_hi)
-    design = np.exp(np.asarray(u))
+    # exp(log(bound)) can land one rounding step outside the bound: clip in linear space.
+    design = np.clip(np.exp(np.asarray(u)), [c_lo, k_lo][: len(free)], [c_hi, k_hi][: len(free)])
     c_s = float(design[0])
     k_s = float(design[1]) if len(free) > 1 else k0
 
@@ -477,7 +478,8 @@ def robust_minimise(
             scale *= 0.5
             entry["note"] = "a solve failed at this design: step rejected, design kept, step scale halved"
         log.append(entry)
-    final = params.replace(**{k: float(x) for k, x in zip(keys, np.exp(np.asarray(u)))})
+    values = np.clip(np.exp(np.asarray(u)), [bounds[k][0] for k in keys], [bounds[k][1] for k in keys])
+    final = params.replace(**{k: float(x) for k, x in zip(keys, values)})
     _, _, _, a1 = evaluate(u)
     result = RobustResult(keys=keys, start={k: float(getattr(params, k)) for k in keys},
                         final={k: float(getattr(final, k)) for k in keys}, bounds=dict(bounds), speeds_mps=v,

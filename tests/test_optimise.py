@@ -180,3 +180,15 @@ def test_robust_minimisation_refuses_a_failing_start(standard):
     settings = AmplitudeSettings(t_final=0.5, window=0.2, max_steps=20)
     with pytest.raises(sj.ArgumentError, match="lane"):
         robust_minimise(sj.NLG5(), standard, (30.0,), [sj.FlatRunway()], {"C_psi": (5.0, 50.0)}, settings=settings)
+
+
+@pytest.mark.slow
+def test_stiffness_free_within_bounds(standard, tuned):
+    r = tune_damper(sj.NLG5(), standard, 1.0, 80.0, free=("C_psi", "K_psi"), k_bounds=(15000.0, 30000.0),
+                    iterations=150)
+    assert r.converged and 15000.0 <= r.K_psi <= 30000.0
+    # the optimiser moves K_psi to where less damping is needed, and the damping it finds there is
+    # the true minimum for that K_psi (independent NumPy bisection)
+    assert r.C_psi < tuned.C_psi
+    truth = np_min_damping(dict(STANDARD, K_psi=r.K_psi), 1.0, 80.0, 5.0, 45.0)
+    assert abs(r.C_psi - truth) <= 0.01 * truth
