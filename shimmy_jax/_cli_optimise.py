@@ -22,21 +22,31 @@ def _cmd_sensitivity(args) -> int:
     model, params = load_model_and_params(args)
     speed = parse_number("--speed-kmh", str(args.speed_kmh), "positive", "km/h") / 3.6
     v_min, v_max = check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
-    settings = AmplitudeSettings(t_final=args.t_final, window=args.window, measure=args.measure)
+    settings = AmplitudeSettings(t_final=args.t_final, window=args.window,
+                                 measure="smooth" if args.measure == "cycle" else args.measure)
     files = ["sensitivity.png", "sensitivity.json"]
     out = prepare_out(args.out, files, args.force) if args.out else None
-    g = amplitude_gradients(params, (speed,), model=model, settings=settings, mode=args.mode)
-    if not g.ok:
-        from ._simulate import STATUS_MESSAGES
+    if args.measure == "cycle":
+        amp, d_amp, run_s, compile_s = _cycle_sensitivity(model, params, speed)
+        what = "limit-cycle amplitude (largest |psi| on the periodic orbit)"
+        mode = "implicit differentiation of the shooting equations"
+    else:
+        g = amplitude_gradients(params, (speed,), model=model, settings=settings, mode=args.mode)
+        if not g.ok:
+            from ._simulate import STATUS_MESSAGES
 
-        raise ArgumentError("--speed-kmh", args.speed_kmh, "a speed whose run completes",
-                            f"the solve failed: {STATUS_MESSAGES[int(g.status[0, 0])]}")
-    amp = float(g.amplitude_rad[0, 0])
-    d_amp = g.as_dict()
+            raise ArgumentError("--speed-kmh", args.speed_kmh, "a speed whose run completes",
+                                f"the solve failed: {STATUS_MESSAGES[int(g.status[0, 0])]}")
+        amp = float(g.amplitude_rad[0, 0])
+        d_amp = g.as_dict()
+        run_s, compile_s = g.run_s, g.compile_s
+        what = (f"{settings.measure} amplitude of psi over the last {settings.window:g} s of a "
+                f"{settings.t_final:g} s run")
+        mode = f"{args.mode} mode"
     report = critical_speeds(model, params, v_min, v_max).report()
     crit = report.critical_speeds_mps
     d_crit = critical_speed_sensitivities(model, params, crit) if crit else []
-    keys = list(g.keys)
+    keys = list(d_amp)
     values = {k: float(getattr(params, k)) for k in keys}
     amp_norm = np.array([d_amp[k] * values[k] / amp for k in keys])
     crit_norm = [np.array([d[k] * values[k] / v for k in keys]) for d, v in zip(d_crit, crit)]
@@ -46,8 +56,8 @@ def _cmd_sensitivity(args) -> int:
         from ._plotting import save_figure
 
         save_figure(plot_sensitivity(keys, amp_norm, crit_norm, crit, speed, amp), out / "sensitivity.png")
-        meta = dict(result, speed_mps=speed, measure=settings.measure, t_final_s=settings.t_final,
-                    window_s=settings.window, mode=args.mode)
+        meta = dict(result, speed_mps=speed, measure=args.measure, t_final_s=settings.t_final,
+                    window_s=settings.window, mode=mode)
         (out / "sensitivity.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
     if args.json:
         print(json.dumps(result))
@@ -55,9 +65,8 @@ def _cmd_sensitivity(args) -> int:
     inside = report.unstable_intervals_mps and any(lo <= speed <= hi for lo, hi in report.unstable_intervals_mps)
     where = ("inside an unstable band: a growing or saturated shimmy" if inside
              else "straight running is stable here: A is the decaying response to psi0")
-    print(f"{settings.measure} amplitude of psi over the last {settings.window:g} s of a {settings.t_final:g} s run "
-          f"at {speed:.6g} m/s ({speed * 3.6:.6g} km/h): A = {amp:.6g} rad ({where}); "
-          f"gradient by {args.mode} mode in {g.run_s:.3g} s (compile {g.compile_s:.3g} s)")
+    print(f"{what} at {speed:.6g} m/s ({speed * 3.6:.6g} km/h): A = {amp:.6g} rad ({where}); "
+          f"gradient by {mode} in {run_s:.3g} s (compile {compile_s:.3g} s)")
     print(f"{'parameter':>10} {'value':>12} {'dlnA/dlnp':>11} " + " ".join(
         f"{'dlnVc/dlnp@' + format(v, '.4g'):>17}" for v in crit))
     for i in np.argsort(-np.abs(amp_norm)):
@@ -68,6 +77,35 @@ def _cmd_sensitivity(args) -> int:
     if out is not None:
         print(f"wrote {out}/")
     return 0
+
+
+def _cycle_sensitivity(model, params, speed):
+    """Limit-cycle amplitude at `speed` and its gradient w.r.t. every parameter (implicit)."""
+    import time
+
+    import jax
+
+    from ._cycles import cycle_amplitude, find_cycle
+    from ._errors import ShimmyError
+
+    try:
+        cyc = find_cycle(params, speed, model=model)
+    except ShimmyError as exc:
+        raise ArgumentError("--speed-kmh", speed * 3.6, "a speed with a shimmy limit cycle (--measure cycle)",
+                            str(exc)) from None
+    if not cyc.converged:
+        raise ArgumentError("--speed-kmh", speed * 3.6, "a speed with a shimmy limit cycle (--measure cycle)",
+                            "the cycle search did not converge")
+    f = jax.jit(jax.value_and_grad(lambda p: cycle_amplitude(p, speed, (cyc.y0, cyc.period_s), model=model)))
+    t0 = time.perf_counter()
+    f.lower(params).compile()
+    t1 = time.perf_counter()
+    a, g = jax.block_until_ready(f(params))
+    t2 = time.perf_counter()
+    if not np.isfinite(float(a)):
+        raise ArgumentError("--speed-kmh", speed * 3.6, "a speed with a shimmy limit cycle (--measure cycle)",
+                            "Newton did not reconverge the cycle")
+    return float(a), {k: float(getattr(g, k)) for k in params.keys()}, t2 - t1, t1 - t0
 
 
 # ----- tune-damper ------------------------------------------------------------------------------------
@@ -163,8 +201,9 @@ def register(sub) -> None:
     p.add_argument("--speed-kmh", type=float, default=100.0, help="speed of the amplitude, km/h (default: 100)")
     p.add_argument("--t-final", type=float, default=3.0, help="run length, s (default: 3)")
     p.add_argument("--window", type=float, default=1.0, help="final window of the amplitude, s (default: 1)")
-    p.add_argument("--measure", default="smooth", choices=("smooth", "steady"),
-                   help="amplitude: smooth = sqrt(2) RMS (default), steady = peak |psi| over the window")
+    p.add_argument("--measure", default="smooth", choices=("smooth", "steady", "cycle"),
+                   help="amplitude: smooth = sqrt(2) RMS over the window (default), steady = peak |psi| over "
+                   "the window, cycle = limit-cycle amplitude (run-length free; inside an unstable band only)")
     p.add_argument("--mode", default="reverse", choices=("reverse", "forward"),
                    help="reverse (checkpointed adjoint, default: cheaper for all parameters) or forward mode")
     p.add_argument("--v-min", type=float, default=0.5, help="lowest speed of the critical-speed search, m/s (0.5)")

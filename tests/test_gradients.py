@@ -143,3 +143,25 @@ def test_cli_sensitivity_json(tmp_path, capsys, standard):
     dn = sj.critical_speeds(sj.NLG5(), standard.replace(C_psi=15 - h), 1.0, 80.0).report().critical_speeds_mps
     for j in range(2):
         assert obj["d_critical_speeds"][j]["C_psi"] == pytest.approx((up[j] - dn[j]) / (2 * h), rel=1e-3)
+
+
+@pytest.mark.slow
+def test_cli_sensitivity_cycle_measure(capsys, standard):
+    """--measure cycle: the limit-cycle amplitude's gradient against a finite difference of find_cycle
+    (central, h = 1e-4 * 15 N m s/rad; accepted 1e-3 relative: the cycles are converged to 1e-9)."""
+    from shimmy_jax._cycles import find_cycle
+
+    argv = ["sensitivity", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--speed-kmh", "100",
+            "--measure", "cycle", "--v-min", "1", "--v-max", "80", "--json"]
+    assert main(argv) == 0
+    obj = json.loads(capsys.readouterr().out)
+    h = 1e-4 * 15.0
+    V = 100 / 3.6
+    up = find_cycle(standard.replace(C_psi=15.0 + h), V).amplitude_rad
+    dn = find_cycle(standard.replace(C_psi=15.0 - h), V).amplitude_rad
+    assert obj["amplitude_rad"] == pytest.approx(find_cycle(standard, V).amplitude_rad, rel=1e-7)
+    assert obj["d_amplitude"]["C_psi"] == pytest.approx((up - dn) / (2 * h), rel=1e-3)
+    stable = ["sensitivity", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--speed-kmh", "20",
+              "--measure", "cycle", "--json"]
+    assert main(stable) == 2  # 5.6 m/s: straight running is stable, there is no cycle
+    assert "limit cycle" in capsys.readouterr().err
