@@ -9,6 +9,10 @@ import jax as _jax
 
 _jax.config.update("jax_enable_x64", True)
 
+from ._calibrate import CalibrationCase as CalibrationCase
+from ._calibrate import CalibrationResult as CalibrationResult
+from ._calibrate import calibrate as calibrate
+from ._calibrate import load_targets as load_targets
 from ._cycles import Cycle as Cycle
 from ._cycles import CycleBranch as CycleBranch
 from ._cycles import continue_cycles as continue_cycles
@@ -18,8 +22,16 @@ from ._errors import ArgumentError as ArgumentError
 from ._errors import ParameterError as ParameterError
 from ._errors import ShimmyError as ShimmyError
 from ._errors import SolverFailure as SolverFailure
+from ._gradients import AmplitudeGradients as AmplitudeGradients
+from ._gradients import AmplitudeSettings as AmplitudeSettings
+from ._gradients import amplitude as amplitude
+from ._gradients import amplitude_gradients as amplitude_gradients
 from ._metrics import smooth_amplitude as smooth_amplitude
 from ._metrics import steady_amplitude as steady_amplitude
+from ._optimise import RobustResult as RobustResult
+from ._optimise import TuneResult as TuneResult
+from ._optimise import robust_minimise as robust_minimise
+from ._optimise import tune_damper as tune_damper
 from ._params import G_STANDARD as G_STANDARD
 from ._params import Parameters as Parameters
 from ._params import ParamInfo as ParamInfo

@@ -382,7 +382,8 @@ def simulate(
     if not isinstance(params, model.Params):
         raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
     if params.batch_shape != ():
-        raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set (use sweep() for batches)")
+        raise ArgumentError("params", f"batch shape {params.batch_shape}",
+                            "a single parameter set (use sweep() for batches)")
     model.check_params(params)
     runway = FlatRunway() if runway is None else runway
     V = float(model.check_speed(V))  # V >= 0, or V > 0 for models that divide by V

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["StudyResult", "write_csv", "paper_params"]
+__all__ = ["StudyResult", "write_csv", "paper_params", "describe"]
 
 
 @dataclasses.dataclass
@@ -45,12 +45,20 @@ def write_csv(path: Path, header: list[str], rows) -> Path:
 
 
 def paper_params(M_s: float = 1000.0):
-    """The parameter set the reproduction studies use for the paper's shimmying gear.
+    """The parameter set the reproduction studies use for the paper's gear.
 
-    Table 1 as printed does not shimmy anywhere (docs/stability.md), so the studies use
-    the standard shimmying case (K_psi = 20000 N m/rad, C_psi = 15 N m s/rad) with the
-    load rule F_z = M_s g, the sprung mass given here.
+    Table 1 as printed does not shimmy anywhere (docs/stability.md), so the studies use the
+    calibrated preset "paper-calibrated" (Table 1 with K_psi, C_psi, I_p and n fitted to the
+    paper's unstable bands, docs/calibration.md) with the load rule F_z = M_s g, for the
+    sprung mass given here (kg).
     """
-    from .. import NLG5Params
+    from .._presets import preset
 
-    return NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=M_s).with_load_rule()
+    return preset("paper-calibrated").replace(M_s=M_s).with_load_rule()
+
+
+def describe(params) -> str:
+    """One line naming the gear the studies use."""
+    return (f"the calibrated preset `paper-calibrated` (K_psi = {float(params.K_psi):.6g} N m/rad, "
+            f"C_psi = {float(params.C_psi):.5g} N m s/rad, I_p = {float(params.I_p):.4g} kg m^2, "
+            f"n = {float(params.n):.4g} m; the rest Table 1) with F_z = M_s g")

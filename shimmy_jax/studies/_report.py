@@ -25,7 +25,8 @@ def _conclusions(findings: dict) -> list[tuple[str, str, str]]:
         if a750 is not None and a1000 is not None:
             rows.append(("2. The shimmy amplitude increases with M_s.",
                          "holds" if a1000 > a750 else "does not hold",
-                         f"peak steady amplitude on the flat runway {a750:.4f} rad (750 kg), {a1000:.4f} rad (1000 kg)"))
+                         f"peak steady amplitude on the flat runway {a750:.4f} rad (750 kg), "
+                         f"{a1000:.4f} rad (1000 kg)"))
         rf, rr = f4.get("peak_flat_1000"), f4.get("peak_rough_1000")
         if rf is not None and rr is not None:
             ratio = rr / rf if rf > 0 else float("inf")

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from .._plotting import plt, save_figure
-from ._common import StudyResult, paper_params, write_csv
+from ._common import StudyResult, describe, paper_params, write_csv
 
 NAME = "fig4_amplitude_vs_speed"
 TITLE = "Shimmy amplitude against speed (paper Fig. 4)"
@@ -107,11 +107,12 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
         for m, paper in zip(masses, ("54-152 km/h, 0.045 / 0.15 rad", "33-210 km/h, 0.18 / 0.24 rad")))
     md = (
         f"{n_v} speeds from 0.5 to 80 m/s, {t_final:g} s runs, amplitude = max |psi| over the final 1 s; rough "
-        f"runway: {n_r} realisations (seed {seed}) of the very poor runway. Gear: K_psi = 20000 N m/rad, "
-        f"C_psi = 15 N m s/rad, F_z = M_s g. Sweep run time {flat.run_s + rough.run_s:.1f} s "
+        f"runway: {n_r} realisations (seed {seed}) of the very poor runway. Gear: {describe(base)}. "
+        f"Sweep run time {flat.run_s + rough.run_s:.1f} s "
         f"(compile {flat.compile_s + rough.compile_s:.1f} s); failed lanes: {failed}.\n\n"
         f"| M_s | unstable band (eigenvalues) | band, flat runs (amplitude > {THRESHOLD} rad) | band, rough runs "
-        "(mean > threshold) | peak amplitude flat [rad] | peak mean amplitude rough [rad] | paper (band, flat / rough) |\n"
+        "(mean > threshold) | peak amplitude flat [rad] | peak mean amplitude rough [rad] | "
+        "paper (band, flat / rough) |\n"
         "|---|---|---|---|---|---|---|\n" + table + "\n\n"
         "Near the band edges the runs have not reached their limit cycle when they end, so the time-simulation "
         "amplitude falls below the limit-cycle amplitude (dashed) there: the paper's amplitudes depend on how "

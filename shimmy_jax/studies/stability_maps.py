@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ._common import StudyResult, paper_params, write_csv
+from ._common import StudyResult, describe, paper_params, write_csv
 
 NAME = "stability_maps"
 TITLE = "Stability maps and root locus"
@@ -57,9 +57,10 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     findings["critical_speeds_750"] = report.critical_speeds_mps
     c_min = findings.get("min_stable_C_psi_grid")
     md = (
-        "Gear: K_psi = 20000 N m/rad, C_psi = 15 N m s/rad, M_s = 750 kg, F_z = M_s g unless an axis varies it "
-        "(on the M_s axis F_z = M_s g follows the mass).\n\n" + "\n".join(lines) + "\n"
-        f"- Critical speeds at 750 kg: {', '.join(f'{v:.4f} m/s ({v * 3.6:.1f} km/h)' for v in report.critical_speeds_mps)}.\n"
+        f"Gear: M_s = 750 kg, {describe(params)}, unless an axis varies it (on the M_s axis F_z = M_s g follows "
+        "the mass).\n\n" + "\n".join(lines) + "\n"
+        + "- Critical speeds at 750 kg: "
+        + ", ".join(f"{v:.4f} m/s ({v * 3.6:.1f} km/h)" for v in report.critical_speeds_mps) + ".\n"
         + (f"- On the C_psi map the smallest grid damping stable at every speed in 0.5-90 m/s is {c_min:.3g} N m s/rad "
            "(the tuned value is in the damper-tuning section).\n" if c_min is not None else "")
         + "\n" + "\n".join(f"![{f}]({f})" for f in figures)

@@ -13,7 +13,7 @@ import jax
 import numpy as np
 
 from .._plotting import plt, save_figure
-from ._common import StudyResult, paper_params, write_csv
+from ._common import StudyResult, describe, paper_params, write_csv
 
 NAME = "time_responses"
 TITLE = "Time responses and phase portraits (paper Figs. 5-14)"
@@ -74,8 +74,8 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
     table = "\n".join(f"| {kmh:.0f} km/h | {rw} | {st} | {a0:.4g} | {a1:.4g} | {'grows' if a1 > a0 else 'decays'} |"
                       for kmh, rw, st, a0, a1 in rows)
     md = (
-        f"M_s = 1000 kg with F_z = M_s g, K_psi = 20000 N m/rad, C_psi = 15 N m s/rad (the shimmying gear used "
-        f"throughout; Table 1 as printed is stable at both speeds), psi(0) = 0.001 rad, {t_final:g} s runs; "
+        f"M_s = 1000 kg, {describe(params)} (Table 1 as printed is stable at both speeds); psi(0) = 0.001 rad, "
+        f"{t_final:g} s runs; "
         f"rough runway: one realisation (seed {seed}) of the very poor runway.\n\n"
         "| speed | runway | status | max abs psi, first 0.25 s [rad] | max abs psi, last 0.5 s [rad] | response |\n"
         "|---|---|---|---|---|---|\n" + table + "\n\n"
