@@ -128,8 +128,8 @@ def main():
     for strategy in ("lockstep", "vmap"):
         results[strategy] = run_sweep(strategy)
         print(describe(f"shimmy_jax {strategy}, 1 device", results[strategy]), flush=True)
-    chunked = run_sweep("lockstep", chunk_size=250)
-    print(describe("shimmy_jax lockstep, chunks of 250", chunked), flush=True)
+    chunked = run_sweep("lockstep", chunk_size=1000)
+    print(describe("shimmy_jax lockstep, 1 chunk of 1000", chunked), flush=True)
 
     n_dev = os.cpu_count() or 1
     multi = None

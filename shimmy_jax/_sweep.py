@@ -56,7 +56,11 @@ STRATEGIES = ("lockstep", "vmap")
 DEFAULT_STRATEGY = "lockstep"
 """The faster strategy on the benchmark's standard sweep (see docs/performance.md)."""
 
-DEFAULT_CHUNK = 1024
+DEFAULT_CHUNK = {"cpu": 256}
+"""Largest default chunk (lanes) per backend; 8192 elsewhere. On this project's 2-core CPU the
+standard sweep ran in 8.5 s in chunks of 250 lanes against 12.3 s in one chunk of 1000 (same run,
+docs/performance.md): lanes of nearby speeds share a chunk, and a lock-step chunk then takes fewer
+steps; on a GPU wide chunks fill the device."""
 FORMAT_VERSION = 1
 
 
@@ -459,7 +463,8 @@ def sweep(
         strategy: "lockstep" (default: one shared step, faster on CPU) or "vmap"
             (independent adaptive solves).
         chunk_size: lanes per compiled chunk (default: all lanes in equal chunks of at most
-            1024). Rounded up to a multiple of the device count; the last chunk is padded.
+            `DEFAULT_CHUNK` for the backend: 256 on CPU, 8192 elsewhere). Rounded up to a multiple
+            of the device count; the last chunk is padded.
         out_dir: directory for finished chunks; a sweep with the same settings resumes from
             the chunks already there. None: keep everything in memory.
         progress: show a progress bar over chunks on stderr.
@@ -525,7 +530,8 @@ def sweep(
     shape = (speeds_arr.size, realisations, n_p)
     n_lanes = int(np.prod(shape))
     if chunk_size is None:  # at most DEFAULT_CHUNK lanes, in equal chunks so that little is padded
-        chunk_size = -(-n_lanes // -(-n_lanes // DEFAULT_CHUNK))
+        most = DEFAULT_CHUNK.get(jax.default_backend(), 8192)
+        chunk_size = -(-n_lanes // -(-n_lanes // most))
     chunk_size = _check_int("chunk_size", chunk_size, 1)
     chunk_size = -(-min(chunk_size, n_lanes) // n_dev) * n_dev  # a multiple of the device count
     n_chunks = -(-n_lanes // chunk_size)
