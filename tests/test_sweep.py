@@ -392,4 +392,4 @@ def test_two_processes_with_jax_distributed_equal_one(tmp_path, standard_params)
     for log in logs:
         got = np.array(json.loads([ln for ln in log.read_text().splitlines() if ln.startswith("[[")][-1]))
         np.testing.assert_array_equal(got, single.amplitude_rad)
-    assert sorted(p.name for p in out.iterdir()) == ["chunk_000000.npz", "sweep_meta.json"]
+    assert sorted(p.name for p in out.iterdir() if p.name != ".sweep.lock") == ["chunk_000000.npz", "sweep_meta.json"]
