@@ -37,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._errors import ArgumentError
+from ._jit import compiled_for
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
 from ._params import Parameters, check_arg
 from ._runway import FlatRunway, Runway
@@ -290,9 +291,9 @@ def amplitude_gradients(params: Parameters | None = None, speeds=(30.0,), *, mod
     settings = AmplitudeSettings() if settings is None else settings
     theta = jnp.asarray([getattr(params, k) for k in keys], jnp.float64)
     args = (model, params, keys, theta, jnp.asarray(v), _stack_runways(runways), settings, mode)
-    t0 = time.perf_counter()
-    compiled = _batch_values_and_grads.lower(*args).compile()
+    compiled, compile_s = compiled_for(_batch_values_and_grads, *args)
     t1 = time.perf_counter()
+    t0 = t1 - compile_s
     a, da, s = jax.block_until_ready(compiled(*args))
     t2 = time.perf_counter()
     a, da, s = np.asarray(a), np.asarray(da), np.asarray(s)

@@ -24,6 +24,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from ._errors import ArgumentError, SolverFailure
+from ._jit import compiled_for
 from ._params import Parameters, check_arg
 from ._runway import FlatRunway, Runway
 from .models import NLG5, GearModel
@@ -171,30 +172,6 @@ def solve(
 
 
 _solve_jit = eqx.filter_jit(solve)
-_COMPILED: dict = {}
-
-
-def _compiled_solve(args, kwargs):
-    """The compiled `solve` for these argument structures and shapes (compiled once, then reused).
-
-    Returns (executable, compile time in s; 0.0 when it came from the cache).
-    """
-    leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
-    key = (treedef, tuple((tuple(x.shape), str(x.dtype)) if hasattr(x, "dtype") else x for x in leaves))
-    try:
-        hit = _COMPILED.get(key)
-    except TypeError:  # an unhashable static leaf: compile without caching
-        hit, key = None, None
-    if hit is not None:
-        return hit, 0.0
-    t0 = time.perf_counter()
-    compiled = _solve_jit.lower(*args, **kwargs).compile()
-    elapsed = time.perf_counter() - t0
-    if key is not None:
-        _COMPILED[key] = compiled
-    return compiled, elapsed
-
-
 @dataclasses.dataclass(frozen=True)
 class SimulationResult:
     """The outcome of one run, as NumPy arrays.
@@ -403,7 +380,7 @@ def simulate(
 
     call_args = (model, params, jnp.asarray(V), runway, jnp.asarray(y_init), jnp.asarray(grid))
     kw = dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol), max_steps=int(max_steps))
-    compiled, compile_s = _compiled_solve(call_args, kw)
+    compiled, compile_s = compiled_for(_solve_jit, *call_args, **kw)
     t1 = time.perf_counter()
     out = jax.block_until_ready(compiled(*call_args, **kw))
     t2 = time.perf_counter()

@@ -44,6 +44,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Complex, Float, Int
 
 from ._errors import ArgumentError
+from ._jit import compiled_for
 from ._params import G_STANDARD, Parameters, check_arg
 from ._runway import FlatRunway
 from .models import GearModel
@@ -510,9 +511,9 @@ def critical_speeds(
     # under 1e-25 m/s, so the limit is never what stops it (and one compilation serves every range).
     max_steps = 100
     args = (model, flat, grid, int(max_crossings), xtol, max_steps)
-    t0 = time.perf_counter()
-    compiled = _critical_batch.lower(*args).compile()
+    compiled, compile_s = compiled_for(_critical_batch, *args)
     t1 = time.perf_counter()
+    t0 = t1 - compile_s
     c, f, d = jax.block_until_ready(compiled(*args))
     t2 = time.perf_counter()
 
@@ -762,9 +763,9 @@ def stability_map(
     pad = lambda a: jnp.concatenate([a, jnp.broadcast_to(a[-1:], (n_pad - n,))])  # noqa: E731
     flat = type(flat)(**{k: pad(jnp.broadcast_to(getattr(flat, k), (n,))) for k in flat.keys()})
     Vj = pad(jnp.asarray(V))
-    t0 = time.perf_counter()
-    compiled = _map_core.lower(model, flat, Vj).compile()
+    compiled, compile_s = compiled_for(_map_core, model, flat, Vj)
     t1 = time.perf_counter()
+    t0 = t1 - compile_s
     re, dom = jax.block_until_ready(compiled(model, flat, Vj))
     re, dom = re[:n], dom[:n]
     t2 = time.perf_counter()

@@ -23,8 +23,7 @@ G = 9.81
 
 
 def run(out: Path, quick: bool = False) -> StudyResult:
-    from .. import NLG5, critical_speeds, sweep
-    from .. import tune_damper
+    from .. import NLG5, critical_speeds, sweep, tune_damper
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -32,16 +31,19 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     before = paper_params(750.0)
     loads = (750.0 * G, 1000.0 * G)
     res = tune_damper(model, before, 1.0, 80.0, fz_range=loads, margin=0.0,
-                      n_speeds=30 if quick else 60, n_check=101 if quick else 401, iterations=60 if quick else 200)
+                      n_speeds=20 if quick else 60, n_check=101 if quick else 401, iterations=30 if quick else 200)
     after = res.params
     fz = np.linspace(*loads, 3)
     curves = {}
     for label, p in (("before", before), ("after", after)):
         batch = p.replace(F_z=fz)
         curves[label] = critical_speeds(model, batch, 1.0, 80.0, n_grid=120 if quick else 400)
-    speeds = np.linspace(1.0, 80.0, 30 if quick else 120)
-    amps = {label: sweep(p.replace(F_z=loads[1]), speeds, None, 1, t_final=2.0 if quick else 3.0, progress=False)
-            for label, p in (("before", before), ("after", after))}
+    speeds = np.linspace(1.0, 80.0, 16 if quick else 120)
+    # Both amplitude sweeps in one batched call: the parameter sets before and after as a batch axis.
+    both = before.replace(F_z=loads[1], C_psi=np.array([float(before.C_psi), float(after.C_psi)]),
+                          K_psi=np.array([float(before.K_psi), float(after.K_psi)]))
+    swept = sweep(both, speeds, None, 1, t_final=1.5 if quick else 3.0, progress=False)
+    amps = {label: swept.amplitude_rad[:, :, i] for i, label in enumerate(("before", "after"))}
 
     fig, axes = plt.subplots(1, 2, figsize=(14, 5), constrained_layout=True)
     ax = axes[0]
@@ -59,7 +61,7 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     ax.legend(fontsize=7)
     ax = axes[1]
     for label, ls in (("before", "--"), ("after", "-")):
-        ax.plot(speeds * 3.6, amps[label].amplitude_rad[:, 0], ls=ls, lw=1.8, label=f"{label} (F_z = 9.81 kN)")
+        ax.plot(speeds * 3.6, amps[label][:, 0], ls=ls, lw=1.8, label=f"{label} (F_z = 9.81 kN)")
     ax.set_xlabel("forward speed [km/h]")
     ax.set_ylabel(r"steady amplitude of $\psi$, final 1 s [rad]")
     ax.set_title("shimmy amplitude before and after tuning")
@@ -78,9 +80,9 @@ def run(out: Path, quick: bool = False) -> StudyResult:
         f"{res.message}); largest real part on the fine check {res.max_real_part:.3g} 1/s at "
         f"{res.worst_speed_mps:.3g} m/s, {res.worst_load_n / 1e3:.3g} kN; {res.iterations} optax iterations.\n"
         "- After tuning the largest steady amplitude over 1-80 m/s is "
-        f"{np.nanmax(amps['after'].amplitude_rad):.2g} rad: "
+        f"{np.nanmax(amps['after']):.2g} rad: "
         "the initial 0.001 rad disturbance, decaying slowly where the margin is near zero "
-        f"(before: up to {np.nanmax(amps['before'].amplitude_rad):.3f} rad of shimmy).\n\n"
+        f"(before: up to {np.nanmax(amps['before']):.3f} rad of shimmy).\n\n"
         "![damper tuning](damper_tuning.png)"
     )
     return StudyResult(NAME, TITLE, md, ["damper_tuning.png"], [data], findings, time.perf_counter() - t0)

@@ -34,7 +34,8 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
     cases = []
     for kmh in (30.0, 100.0):
         for label, runway in (("flat", None), ("rough", rough)):
-            run_ = simulate(params, kmh / 3.6, runway=runway, t_final=t_final, dt_save=2.5e-4, throw=False)
+            run_ = simulate(params, kmh / 3.6, runway=runway, t_final=t_final, dt_save=1e-3 if quick else 2.5e-4,
+                            throw=False)
             cases.append((kmh, label, run_))
     figures, data, findings = [], [], {}
     for name, label, unit, figs in _COORDS:
