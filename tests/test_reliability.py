@@ -105,3 +105,14 @@ def test_repeated_random_kills_then_resume_equal_uninterrupted(tmp_path):
     fresh = sj.sweep(**_args(None))
     np.testing.assert_array_equal(resumed.amplitude_rad, fresh.amplitude_rad)
     np.testing.assert_array_equal(resumed.status, fresh.status)
+
+
+def test_vmap_strategy_bit_identical_across_chunk_sizes():
+    """Independent lanes (vmap) give the same bits whatever the chunking; lock-step lanes share a step
+    with their chunk, so there the chunking changes results within the tolerance only."""
+    runs = {c: sj.sweep(**_args(None, chunk_size=c, strategy="vmap")) for c in (2, 8, 24)}
+    for c in (8, 24):
+        np.testing.assert_array_equal(runs[c].amplitude_rad, runs[2].amplitude_rad)
+        np.testing.assert_array_equal(runs[c].num_steps, runs[2].num_steps)
+    lock = {c: sj.sweep(**_args(None, chunk_size=c)) for c in (2, 24)}
+    np.testing.assert_allclose(lock[24].amplitude_rad, lock[2].amplitude_rad, rtol=1e-6)
