@@ -163,14 +163,7 @@ def _residual(model, params, V, y0, T, y_ref, f_ref, rtol, atol, max_steps):
         phase = y0[idx] - y_eq[idx]
     else:
         phase = jnp.dot(f_ref, y0 - y_ref)
-    # Scale the period condition to the state's size so Newton's norm treats rows alike.
     return jnp.concatenate([yT - y0, phase[None]])
-
-
-def _scale(model, params, V, y0) -> jnp.ndarray:
-    """Per-unknown scales: the orbit's size per state (floored) and the period."""
-    y_eq = model.equilibrium(params, V)
-    return jnp.maximum(jnp.abs(y0 - y_eq), 1e-12)
 
 
 @eqx.filter_jit
@@ -196,8 +189,6 @@ def _cycle_info(model, params, V, y0, T, rtol, atol, max_steps):
     return jnp.linalg.eigvals(M), _amplitudes(model, params, V, y0, T, rtol, atol, max_steps)
 
 
-_amplitudes_jit = eqx.filter_jit(lambda *a: _amplitudes(*a))
-
 
 def _amplitudes(model, params, V, y0, T, rtol, atol, max_steps, n_samples=N_SAMPLES):
     """Largest |y_i - y_eq,i| over the orbit, with parabolic refinement of the sampled peak."""
@@ -213,6 +204,9 @@ def _amplitudes(model, params, V, y0, T, rtol, atol, max_steps, n_samples=N_SAMP
     # Vertex of the parabola through the three samples around the sampled peak.
     peak = jnp.where(denom < 0, b - 0.125 * (a - c) ** 2 / jnp.where(denom < 0, denom, -1.0), b)
     return peak
+
+
+_amplitudes_jit = eqx.filter_jit(_amplitudes)
 
 
 # ----- user entry points ---------------------------------------------------------------------------

@@ -66,11 +66,7 @@ def _invalid_value(kind):
 def test_random_invalid_values_name_the_key(data):
     key = data.draw(st.sampled_from(KEYS))
     value = data.draw(_invalid_value(INFO[key].kind))
-    if isinstance(value, str):
-        try:  # a string that happens to be a valid number is still refused: files hold numbers
-            float(value)
-        except ValueError:
-            pass
+    # A string is refused even when it spells a number: parameter files hold numbers.
     with pytest.raises(ParameterError) as info:
         NLG5Params.defaults().replace(**{key: value})
     assert info.value.key == key and key in str(info.value)

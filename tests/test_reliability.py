@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import shimmy_jax as sj
-from shimmy_jax._sweep import _acquire_lock, _digest
+from shimmy_jax._sweep import _acquire_lock, _digest, _load_chunk
 
 ROOT = Path(__file__).resolve().parent.parent
 SPEEDS = np.linspace(5.0, 60.0, 12)
@@ -101,7 +101,9 @@ def test_repeated_random_kills_then_resume_equal_uninterrupted(tmp_path):
         assert not [p for p in out.glob("chunk_*.npz") if p.stat().st_size == 0]
     assert kills >= 2
     resumed = sj.sweep(**_args(out))
-    assert not list(out.glob(".*.tmp")) or all(p.name.endswith(".tmp") for p in out.glob(".*.tmp"))
+    # Every chunk on disk passes its checksum (a write cut by a kill never lands under a chunk's name).
+    for path in out.glob("chunk_*.npz"):
+        assert _load_chunk(path, 2) is not None, path.name
     fresh = sj.sweep(**_args(None))
     np.testing.assert_array_equal(resumed.amplitude_rad, fresh.amplitude_rad)
     np.testing.assert_array_equal(resumed.status, fresh.status)

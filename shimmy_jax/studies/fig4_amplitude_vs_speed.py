@@ -84,9 +84,6 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
         findings[f"peak_rough_{key}"] = float(np.nanmax(mean))
         findings[f"band_flat_sim_{key}"] = bf
         findings[f"band_rough_sim_{key}"] = brr
-        if bf and brr:
-            shift = max(abs(bf[0] - brr[0]), abs(bf[1] - brr[1])) * 3.6
-            findings["edge_shift_kmh"] = max(findings.get("edge_shift_kmh", 0.0), shift)
         for j, v in enumerate(speeds):
             rows.append((m, v, v * 3.6, a_flat[j], mean[j], lo[j], hi[j]))
     axes[0].set_ylabel(r"steady amplitude of $\psi$ over the final 1 s [rad]")
