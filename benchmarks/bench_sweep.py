@@ -5,8 +5,10 @@ Run as `python benchmarks/bench_sweep.py` (no arguments); it prints everything, 
 * the standard sweep: the standard shimmying case (Table 1 and the spec's defaults except
   K_psi = 20000 N m/rad, C_psi = 15 N m s/rad, M_s = 750 kg, F_z = M_s g), flat runway,
   1000 speeds evenly from 1 to 80 m/s, t_final 3 s, rtol 1e-6, atol 1e-9, psi0 = 0.001 rad,
-  with the lock-step and the vmap strategy on one device, and lock-step on one host device
-  per CPU core (a subprocess with XLA_FLAGS=--xla_force_host_platform_device_count);
+  with the lock-step and the vmap strategy on one device, lock-step in one block of all 1000
+  lanes, lock-step in chunks of four blocks (checked bit for bit against the default chunks),
+  and lock-step on one host device per CPU core (a subprocess with
+  XLA_FLAGS=--xla_force_host_platform_device_count);
 * scipy.integrate.solve_ivp (RK45, the same tolerances, a plain NumPy right-hand side written
   below) on a sample of the same speeds, extrapolated per trajectory to the whole sweep;
 * the agreement of the amplitude with an rtol 1e-10 reference inside the unstable band;
@@ -54,10 +56,9 @@ CPU_S: dict = {}
 def describe(label, res):
     lanes = res.amplitude_rad.size
     steps = res.num_steps.ravel()
-    if res.settings["strategy"] == "lockstep":
-        computed = lanes * float(np.max(steps))  # every lane takes the chunk's shared steps
-    else:
-        computed = float(np.sum(steps))  # the steps each lane itself needed
+    # Lane-steps computed: for lock-step every lane takes its block's shared steps (reported per
+    # lane), for vmap the steps each lane itself needed; the padding of a last block is left out.
+    computed = float(np.sum(steps))
     fails = len(res.failures())
     return (f"{label:<34} compile {res.compile_s:6.2f} s | run {res.run_s:7.3f} s | lanes {lanes} | "
             f"steps/lane mean {np.mean(steps):7.0f} max {np.max(steps):6d} | "
@@ -128,8 +129,14 @@ def main():
     for strategy in ("lockstep", "vmap"):
         results[strategy] = run_sweep(strategy)
         print(describe(f"shimmy_jax {strategy}, 1 device", results[strategy]), flush=True)
+    wide = run_sweep("lockstep", lockstep_block=1000)
+    print(describe("shimmy_jax lockstep, 1 block of 1000", wide), flush=True)
     chunked = run_sweep("lockstep", chunk_size=1000)
-    print(describe("shimmy_jax lockstep, 1 chunk of 1000", chunked), flush=True)
+    same = all(np.array_equal(getattr(chunked, f), getattr(results["lockstep"], f), equal_nan=True)
+               for f in ("amplitude_rad", "status", "num_steps"))
+    print(describe(f"shimmy_jax lockstep, chunks of {chunked.settings['chunk_size']}", chunked)
+          + f" | bit-identical to the default chunks of {results['lockstep'].settings['chunk_size']}: {same}",
+          flush=True)
 
     n_dev = os.cpu_count() or 1
     multi = None

@@ -46,8 +46,10 @@ def register(sub) -> None:
     s.add_argument("--rtol", default="1e-6", help="relative tolerance (default: 1e-6)")
     s.add_argument("--atol", default="1e-9", help="absolute tolerance (default: 1e-9)")
     s.add_argument("--strategy", default=None, choices=("lockstep", "vmap"),
-                   help="batching: one shared step (lockstep, default) or independent steps (vmap)")
-    s.add_argument("--chunk-size", type=int, default=None, help="lanes per chunk (default: up to 1024)")
+                   help="batching: a shared step per block of lanes (lockstep, default) or independent steps (vmap)")
+    s.add_argument("--chunk-size", type=int, default=None,
+                   help="lanes per chunk, the unit written to disk and resumed (default: one lock-step block of "
+                        "at most 256 lanes on CPU); it never changes the results")
     add_out_options(p, "results/sweep")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object (nothing else on stdout)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")

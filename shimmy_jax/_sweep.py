@@ -2,7 +2,7 @@
 
 `sweep` flattens the product of speeds, runway realisations and parameter sets
 into *lanes*, cuts the lanes into chunks of one fixed size (the last one padded),
-compiles the chunk solve once and runs every chunk through the same executable.
+compiles the solve once and runs every chunk through the same executable.
 Each lane saves only its shimmy angle on a fixed grid inside the final window,
 so memory is (lanes x window samples) and never grows with the number of solver
 steps. The amplitude is taken relative to `model.equilibrium(params, V)` on
@@ -10,11 +10,12 @@ steps. The amplitude is taken relative to `model.equilibrium(params, V)` on
 
 Two batching strategies:
 
-* ``"lockstep"``: the chunk is one ODE state of shape (lanes, n_states), with one
-  shared step size controlled by the worst lane (error norm: the maximum over lanes
-  of each lane's RMS error). Lanes that leave their bounds are frozen (their vector
-  field is set to zero) and reported as diverged; a clock state per lane records
-  where they stopped.
+* ``"lockstep"``: lanes are grouped in fixed blocks of consecutive lanes; a block is
+  one ODE state of shape (n_states, lanes), with one shared step size controlled by
+  its worst lane (error norm: the maximum over lanes of each lane's RMS error). Lanes
+  that leave their bounds are frozen (their vector field is set to zero) and reported
+  as diverged; a clock state per lane records where they stopped. The blocks do not
+  depend on the chunk size or the devices, and neither do the results.
 * ``"vmap"``: `jax.vmap` of independent adaptive solves; each lane has its own
   step size and stops on its own divergence event.
 
@@ -57,11 +58,11 @@ DEFAULT_STRATEGY = "lockstep"
 """The faster strategy on the benchmark's standard sweep (see docs/performance.md)."""
 
 DEFAULT_CHUNK = {"cpu": 256}
-"""Largest default chunk (lanes) per backend; 8192 elsewhere. On this project's 2-core CPU the
-standard sweep ran in 8.5 s in chunks of 250 lanes against 12.3 s in one chunk of 1000 (same run,
-docs/performance.md): lanes of nearby speeds share a chunk, and a lock-step chunk then takes fewer
-steps; on a GPU wide chunks fill the device."""
-FORMAT_VERSION = 1
+"""Largest default lock-step block and chunk (lanes) per backend; 8192 elsewhere. On this project's
+2-core CPU the standard sweep ran in 9.1 s in blocks of 250 lanes against 10.6 s in one block of 1000
+(docs/performance.md): lanes of nearby speeds share a block, and a lock-step block then takes fewer
+steps; on a GPU wide blocks fill the device."""
+FORMAT_VERSION = 2
 
 
 # ----- the jitted chunk solves ----------------------------------------------------------------------
@@ -177,9 +178,9 @@ def _chunk_lockstep(model, params, params_axis, V, runway, runway_axis, build, t
     return x, eq, clock, status, steps, rejected
 
 
-def _chunk_solve(model, strategy, runway_mode, runway, params_axis, params, V, r_index, seed, ts, psi0, rtol, atol,
+def _block_solve(model, strategy, runway_mode, runway, params_axis, params, V, r_index, seed, ts, psi0, rtol, atol,
                  max_steps):
-    """The solve of one chunk of lanes; returns per-lane amplitudes, status and step counts."""
+    """The solve of one block of lanes (lock-step: one shared step; vmap: independent lanes)."""
     def same(rw):
         return rw
 
@@ -196,8 +197,35 @@ def _chunk_solve(model, strategy, runway_mode, runway, params_axis, params, V, r
     else:
         lane_runway, axis = runway, None
     fn = _chunk_lockstep if strategy == "lockstep" else _chunk_vmap
-    x, eq, t_end, status, steps, rejected = fn(model, params, params_axis, V, lane_runway, axis, build, ts, psi0,
-                                               rtol, atol, max_steps)
+    return fn(model, params, params_axis, V, lane_runway, axis, build, ts, psi0, rtol, atol, max_steps)
+
+
+def _chunk_solve(model, strategy, runway_mode, runway, params_axis, block, params, V, r_index, seed, ts, psi0, rtol,
+                 atol, max_steps):
+    """One compiled solve of lanes; returns per-lane amplitudes, status and step counts.
+
+    For "vmap" the lanes are a chunk. For "lockstep" they are one block of `block` consecutive lanes
+    per device, a batch (`jax.vmap`, sharded over the devices) of independent blocks, each with its
+    own shared step: which lanes share a step depends on the lanes' global indices only, never on
+    the chunk size or the number of devices.
+    """
+    if strategy == "lockstep":
+        n = V.shape[0]
+
+        def blocks(a):
+            return a.reshape(n // block, block, *a.shape[1:])
+
+        p_blocks = params if params_axis is None else jax.tree_util.tree_map(blocks, params)
+        solve = jax.vmap(
+            lambda p, v, r: _block_solve(model, strategy, runway_mode, runway, params_axis, p, v, r, seed, ts,
+                                         psi0, rtol, atol, max_steps),
+            in_axes=(params_axis, 0, 0))
+        out = solve(p_blocks, blocks(V), blocks(r_index))
+        x, eq, t_end, status, steps, rejected = (a.reshape(n, *a.shape[2:]) for a in out)
+    else:
+        x, eq, t_end, status, steps, rejected = _block_solve(model, strategy, runway_mode, runway, params_axis,
+                                                             params, V, r_index, seed, ts, psi0, rtol, atol,
+                                                             max_steps)
     amp = steady_amplitude(x, eq)
     smooth = smooth_amplitude(x, eq)
     failed = status != 0
@@ -231,7 +259,7 @@ class SweepResult:
         status: status codes, indices into `STATUS_NAMES` (0 = ok).
         t_end_s: time each lane reached, s (earlier than t_final where it failed).
         num_steps: solver steps per lane (accepted and rejected; shared by all lanes of a
-            chunk for the lock-step strategy).
+            block for the lock-step strategy).
         num_rejected: rejected steps per lane.
         dims: axis names, ("speed", "realisation", "param0", ...).
         settings: the sweep's settings (model, runway, seed, tolerances, window, ...).
@@ -433,6 +461,7 @@ def sweep(
     max_steps: int | None = None,
     strategy: str = DEFAULT_STRATEGY,
     chunk_size: int | None = None,
+    lockstep_block: int | None = None,
     out_dir: str | Path | None = None,
     progress: bool = True,
     keep=None,
@@ -458,18 +487,26 @@ def sweep(
             window / dt_sample numbers).
         psi0: initial displacement of the model's angle from equilibrium, rad.
         rtol, atol: tolerances of the PID step-size controller.
-        max_steps: solver step limit per lane (lock-step: per chunk); default 25000 per
+        max_steps: solver step limit per lane (lock-step: per block); default 25000 per
             simulated second at rtol 1e-6, growing like rtol^(-1/5).
-        strategy: "lockstep" (default: one shared step, faster on CPU) or "vmap"
+        strategy: "lockstep" (default: lanes share a step in blocks, faster on CPU) or "vmap"
             (independent adaptive solves).
-        chunk_size: lanes per compiled chunk (default: all lanes in equal chunks of at most
-            `DEFAULT_CHUNK` for the backend: 256 on CPU, 8192 elsewhere). Rounded up to a multiple
-            of the device count; the last chunk is padded.
+        chunk_size: lanes per compiled chunk (default: one lock-step block, or for "vmap" equal
+            chunks of at most `DEFAULT_CHUNK` for the backend, per device). Rounded up to a whole
+            number of lock-step blocks per device; the last chunk is padded. The chunking never
+            changes a result: the same sweep gives the same bits in any chunk size.
+        lockstep_block: lanes that share one step with the lock-step strategy: consecutive lanes
+            (row-major over speed, realisation, parameter set) in fixed blocks of this many, the
+            last one padded with copies of its own first lane. Default: equal blocks of at most
+            `DEFAULT_CHUNK` for the backend (256 on CPU, 8192 elsewhere). It changes results within
+            the tolerance, so it is part of the sweep's settings.
         out_dir: directory for finished chunks; a sweep with the same settings resumes from
             the chunks already there. None: keep everything in memory.
         progress: show a progress bar over chunks on stderr.
-        keep: (speed index, realisation index) pairs whose full trajectories are returned
-            in `SweepResult.trajectories` (first parameter set; a few only).
+        keep: (speed index, realisation index) pairs, or with a parameter batch (speed,
+            realisation, param0, ...) index tuples (a pair means the first parameter set), whose
+            full trajectories (1 ms grid) are returned in `SweepResult.trajectories`, keyed by
+            the tuple as given; a few only.
         devices: JAX devices to shard lanes over (default: all of `jax.devices()`).
         runway_dx: for a `RoughRunway`, the node spacing (m) of the tabulated realisations the
             solver reads (`RoughRunway.tabulate`: exact at the nodes, quintic Hermite between,
@@ -529,11 +566,22 @@ def sweep(
     n_p = int(np.prod(batch_shape)) if batch_shape else 1
     shape = (speeds_arr.size, realisations, n_p)
     n_lanes = int(np.prod(shape))
-    if chunk_size is None:  # at most DEFAULT_CHUNK lanes, in equal chunks so that little is padded
-        most = DEFAULT_CHUNK.get(jax.default_backend(), 8192)
-        chunk_size = -(-n_lanes // -(-n_lanes // most))
+    most = DEFAULT_CHUNK.get(jax.default_backend(), 8192)
+    equal = -(-n_lanes // -(-n_lanes // most))  # at most `most` lanes in equal parts: little padding
+    # Lock-step lanes share a step within fixed blocks that do not depend on the chunking or the
+    # devices; a chunk is a whole number of blocks per device, solved one block per device at a time.
+    if strategy == "lockstep":
+        block = equal if lockstep_block is None else _check_int("lockstep_block", lockstep_block, 1)
+        block = min(block, n_lanes)
+    elif lockstep_block is not None:
+        raise ArgumentError("lockstep_block", lockstep_block, "None with strategy 'vmap' (its lanes share nothing)")
+    else:
+        block = 1
+    if chunk_size is None:
+        chunk_size = block * n_dev if strategy == "lockstep" else equal
     chunk_size = _check_int("chunk_size", chunk_size, 1)
-    chunk_size = -(-min(chunk_size, n_lanes) // n_dev) * n_dev  # a multiple of the device count
+    unit = block * n_dev  # every device holds whole blocks
+    chunk_size = -(-min(chunk_size, -(-n_lanes // block) * block) // unit) * unit
     n_chunks = -(-n_lanes // chunk_size)
 
     settings = {
@@ -560,9 +608,11 @@ def sweep(
         "max_steps": max_steps,
         "strategy": strategy,
         "chunk_size": chunk_size,
+        "lockstep_block": block if strategy == "lockstep" else None,
     }
     if keep:
         _check_keep_size(keep, t_final, model)
+        keep = _keep_indices(keep, speeds_arr.size, realisations, batch_shape)
     out_path = None if out_dir is None else Path(out_dir)
     lock = None
     if out_path is not None:
@@ -581,9 +631,18 @@ def sweep(
     lane_sharding = NamedSharding(mesh, PartitionSpec("lanes"))
     replicated = NamedSharding(mesh, PartitionSpec())
 
-    def chunk_inputs(k):
-        sel = np.arange(k * chunk_size, (k + 1) * chunk_size)
-        sel = np.where(sel < n_lanes, sel, sel[0])  # pad the last chunk with its first lane
+    # One compiled solve takes `width` lanes: a whole chunk for "vmap"; for "lockstep" one block per
+    # device, so that a chunk of several blocks runs the very same executable on the very same
+    # inputs once per block (a batch of blocks in one solve compiles to different code, whose last
+    # bits and speed depend on the batch). Padding: a last, partial block is filled with copies of
+    # its own first lane, and lanes past the last block with the solve's first lane, so that no
+    # block's lanes depend on the chunk size.
+    width = block * n_dev if strategy == "lockstep" else chunk_size
+    last_block, n_blocked = (n_lanes // block) * block, -(-n_lanes // block) * block
+
+    def lane_inputs(start):
+        sel = np.arange(start, start + width)
+        sel = np.where(sel < n_lanes, sel, np.where(sel < n_blocked, last_block, sel[0]))
         if n_p == 1:  # one parameter set: pass it once, not per lane (its trigonometry is then shared)
             p = jax.tree_util.tree_map(lambda a: _put(a[0], replicated), flat_params)
         else:
@@ -601,7 +660,7 @@ def sweep(
         mode, rw = "random", runway
     else:
         mode, rw = "fixed", jax.tree_util.tree_map(lambda a: _put(np.asarray(a), replicated), runway)
-    statics = (model, strategy, mode, rw, None if n_p == 1 else 0)
+    statics = (model, strategy, mode, rw, None if n_p == 1 else 0, block)
     scalars = tuple(_put(np.asarray(x, dt), replicated) for x, dt in
                     ((seed, jnp.uint32), (ts, jnp.float64), (psi0, jnp.float64),
                      (rtol, jnp.float64), (atol, jnp.float64)))
@@ -619,7 +678,7 @@ def sweep(
     compiled = None
     todo = [k for k in range(n_chunks) if k not in done]
     if todo:
-        args0 = (*statics, *chunk_inputs(todo[0]), *scalars)
+        args0 = (*statics, *lane_inputs(todo[0] * chunk_size), *scalars)
         key = _cache_key(statics, args0, max_steps, devices)
         compiled = _COMPILED.get(key)
         if compiled is None:
@@ -632,10 +691,12 @@ def sweep(
                leave=False)
     try:
         for k in todo:
-            args = (*statics, *chunk_inputs(k), *scalars)
-            out = _fetch(compiled(*args, max_steps))
             n_real = min(chunk_size, n_lanes - k * chunk_size)
-            data = {f: np.asarray(out[f])[:n_real] for f in _FIELDS}
+            parts = []
+            for start in range(k * chunk_size, k * chunk_size + n_real, width):
+                out = _fetch(compiled(*statics, *lane_inputs(start), *scalars, max_steps))
+                parts.append({f: np.asarray(out[f]) for f in _FIELDS})
+            data = {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS}
             if out_path is not None and jax.process_index() == 0:
                 _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, sha256=_digest(d), **d))
             done[k] = data
@@ -652,7 +713,7 @@ def sweep(
     trajectories = None
     if keep:
         trajectories = _keep_trajectories(model, params, speeds_arr, runway, keep, seed, t_final,
-                                          psi0, rtol, atol, max_steps, realisations)
+                                          psi0, rtol, atol, max_steps)
     return SweepResult(
         speeds_mps=speeds_arr,
         amplitude_rad=arrays["amplitude"],
@@ -696,9 +757,9 @@ def _structure(obj):
 
 def _cache_key(statics, args, max_steps, devices):
     """Chunks of one shape and structure reuse one compiled executable (values are its inputs)."""
-    model, strategy, mode, rw, p_axis = statics
-    return (type(model), _structure(model), strategy, mode, type(rw), _structure(rw), p_axis,
-            _structure(args[5:]), max_steps, tuple(d.id for d in devices))
+    model, strategy, mode, rw, p_axis, block = statics
+    return (type(model), _structure(model), strategy, mode, type(rw), _structure(rw), p_axis, block,
+            _structure(args[6:]), max_steps, tuple(d.id for d in devices))
 
 
 def _check_keep_size(keep, t_final: float, model) -> None:
@@ -719,29 +780,48 @@ def _check_keep_size(keep, t_final: float, model) -> None:
                             f"estimated {need / 2**30:.1f} GiB ({n_keep} x {n_grid} samples x {model.n_states} states)")
 
 
-def _keep_trajectories(model, params, speeds, runway, keep, seed, t_final, psi0, rtol, atol, max_steps,
-                       realisations):
+def _keep_indices(keep, n_speeds: int, realisations: int, batch_shape: tuple) -> list[tuple[int, ...]]:
+    """The `keep` index tuples, checked before any work: (speed, realisation[, param0, ...])."""
+    accepted = ("(speed index, realisation index) pairs"
+                + (f", or (speed, realisation, {', '.join(f'param{j}' for j in range(len(batch_shape)))}) index "
+                   f"tuples for the parameter batch of shape {batch_shape}" if batch_shape else ""))
+    out = []
+    for item in keep:
+        try:
+            index = tuple(item)
+        except TypeError:
+            raise ArgumentError("keep", item, accepted) from None
+        if len(index) not in (2, 2 + len(batch_shape)) or not all(
+                isinstance(j, (int, np.integer)) and not isinstance(j, bool) for j in index):
+            raise ArgumentError("keep", item, accepted)
+        index = tuple(int(j) for j in index)
+        bounds = (n_speeds, realisations, *batch_shape)
+        if not all(0 <= i < n for i, n in zip(index, bounds)):
+            raise ArgumentError("keep", item, f"indices 0 <= speed < {n_speeds}, 0 <= realisation < {realisations}"
+                                + "".join(f", 0 <= param{j} < {n}" for j, n in enumerate(batch_shape)))
+        out.append(index)
+    return out
+
+
+def _keep_trajectories(model, params, speeds, runway, keep, seed, t_final, psi0, rtol, atol, max_steps):
     """Full trajectories of a few lanes, solved one by one with `solve` on a 1 ms grid."""
     from ._simulate import _solve_jit
 
-    p0 = jax.tree_util.tree_map(lambda a: jnp.asarray(np.asarray(a).reshape(-1)[0] if np.ndim(a) else a), params)
+    batch_shape = params.batch_shape
     grid = jnp.linspace(0.0, t_final, int(round(t_final / 1e-3)) + 1)
     out = {}
-    for item in keep:
-        try:
-            iv, ir = (int(j) for j in item)
-        except (TypeError, ValueError):
-            raise ArgumentError("keep", item, "(speed index, realisation index) pairs") from None
-        if not (0 <= iv < speeds.size and 0 <= ir < realisations):
-            raise ArgumentError("keep", item, f"indices 0 <= speed < {speeds.size}, 0 <= realisation < {realisations}")
+    for index in keep:
+        iv, ir, ip = index[0], index[1], index[2:] or (0,) * len(batch_shape)
+        p0 = jax.tree_util.tree_map(
+            lambda a, ip=ip: jnp.asarray(np.broadcast_to(np.asarray(a, np.float64), batch_shape)[ip]), params)
         V = jnp.asarray(speeds[iv])
         rw = runway.realise(jax.random.fold_in(jax.random.key(seed), ir)) if isinstance(runway, RoughRunway) \
             else runway
         y0 = model.initial_state(p0, V, psi0)
         sol = _solve_jit(model, p0, V, rw, y0, grid, rtol=jnp.asarray(rtol), atol=jnp.asarray(atol),
                          max_steps=max_steps)
-        out[(iv, ir)] = {"ts": np.asarray(grid), "ys": np.asarray(sol.ys), "status": STATUS_NAMES[int(sol.status)],
-                         "state_names": model.state_names}
+        out[index] = {"ts": np.asarray(grid), "ys": np.asarray(sol.ys), "status": STATUS_NAMES[int(sol.status)],
+                      "state_names": model.state_names}
     return out
 
 

@@ -24,6 +24,8 @@ def _args(out_dir=None, **kw):
              speeds=SPEEDS, runway=sj.RoughRunway(), realisations=2, seed=3, t_final=0.5, window=0.25,
              chunk_size=2, out_dir=out_dir, progress=False)
     d.update(kw)
+    if d.get("strategy", "lockstep") == "lockstep":
+        d.setdefault("lockstep_block", 2)  # 12 chunks of one block each
     return d
 
 
@@ -74,7 +76,7 @@ _SCRIPT = textwrap.dedent("""
     import sys, numpy as np, shimmy_jax as sj
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
     sj.sweep(p, np.linspace(5.0, 60.0, 12), sj.RoughRunway(), 2, seed=3, t_final=0.5, window=0.25,
-             chunk_size=2, out_dir=sys.argv[1], progress=False)
+             chunk_size=2, lockstep_block=2, out_dir=sys.argv[1], progress=False)
 """)
 
 
@@ -110,11 +112,29 @@ def test_repeated_random_kills_then_resume_equal_uninterrupted(tmp_path):
 
 
 def test_vmap_strategy_bit_identical_across_chunk_sizes():
-    """Independent lanes (vmap) give the same bits whatever the chunking; lock-step lanes share a step
-    with their chunk, so there the chunking changes results within the tolerance only."""
+    """Independent lanes (vmap) give the same bits whatever the chunking."""
     runs = {c: sj.sweep(**_args(None, chunk_size=c, strategy="vmap")) for c in (2, 8, 24)}
     for c in (8, 24):
         np.testing.assert_array_equal(runs[c].amplitude_rad, runs[2].amplitude_rad)
         np.testing.assert_array_equal(runs[c].num_steps, runs[2].num_steps)
-    lock = {c: sj.sweep(**_args(None, chunk_size=c)) for c in (2, 24)}
-    np.testing.assert_allclose(lock[24].amplitude_rad, lock[2].amplitude_rad, rtol=1e-6)
+
+
+def test_lockstep_bit_identical_across_chunk_sizes():
+    """Lock-step lanes share a step within fixed blocks; a chunk of 1, 2 or 3 blocks gives the same bits."""
+    runs = {c: sj.sweep(**_args(None, chunk_size=c, lockstep_block=8)) for c in (8, 16, 24)}
+    assert len(np.unique(runs[8].num_steps)) == 3  # three blocks, three step sequences
+    for c in (16, 24):
+        assert runs[c].settings["chunk_size"] == c
+        np.testing.assert_array_equal(runs[c].amplitude_rad, runs[8].amplitude_rad)
+        np.testing.assert_array_equal(runs[c].num_steps, runs[8].num_steps)
+        np.testing.assert_array_equal(runs[c].status, runs[8].status)
+
+
+def test_lockstep_default_blocks_bit_identical_across_chunk_sizes():
+    """The default: 264 lanes in two blocks of 132, one or two blocks per chunk."""
+    kw = dict(speeds=np.linspace(5.0, 60.0, 132), t_final=0.3, window=0.1, lockstep_block=None)
+    one, both = sj.sweep(**_args(None, chunk_size=None, **kw)), sj.sweep(**_args(None, chunk_size=1000, **kw))
+    assert (one.settings["lockstep_block"], one.settings["chunk_size"], both.settings["chunk_size"]) == (132, 132, 264)
+    assert np.all(one.status == 0)
+    np.testing.assert_array_equal(both.amplitude_rad, one.amplitude_rad)
+    np.testing.assert_array_equal(both.num_steps, one.num_steps)

@@ -140,13 +140,14 @@ def test_same_seed_same_amplitudes_for_any_chunk_size(standard_params):
 
 
 @pytest.mark.slow
-def test_lockstep_chunk_size_changes_results_only_within_tolerance(standard_params):
-    """Lock-step lanes share their steps with the rest of their chunk: equal to the tolerance."""
+def test_lockstep_block_changes_results_only_within_tolerance(standard_params):
+    """Lock-step lanes share their steps with the rest of their block: equal to the tolerance."""
     kw = dict(seed=3, t_final=T_FINAL, window=WINDOW, progress=False)
     ref = sj.sweep(standard_params, [20.0, 40.0, 60.0], sj.RoughRunway(), 3, strategy="vmap", **kw)
-    for chunk in (9, 2):
+    for block in (9, 2):  # one block of all 9 lanes; five blocks of 2, the last padded
         c = sj.sweep(standard_params, [20.0, 40.0, 60.0], sj.RoughRunway(), 3, strategy="lockstep",
-                     chunk_size=chunk, **kw)
+                     lockstep_block=block, **kw)
+        assert c.settings["lockstep_block"] == block
         np.testing.assert_allclose(c.amplitude_rad, ref.amplitude_rad, rtol=1e-5)
 
 
@@ -183,6 +184,26 @@ def test_keep_returns_full_trajectories(standard_params):
     assert float(sj.steady_amplitude(jnp.asarray(psi))) == pytest.approx(res.amplitude_rad[1, 0], rel=1e-4)
 
 
+@pytest.mark.slow
+def test_keep_picks_the_parameter_set_asked_for(standard_params):
+    params = standard_params.replace(C_psi=np.array([15.0, 60.0]))  # shimmies; well damped
+    res = sj.sweep(params, [30.0], t_final=T_FINAL, window=WINDOW, keep=[(0, 0, 0), (0, 0, 1)], progress=False)
+    for j in (0, 1):
+        traj = res.trajectories[(0, 0, j)]
+        psi = traj["ys"][traj["ts"] >= T_FINAL - WINDOW, 0]
+        assert float(sj.steady_amplitude(jnp.asarray(psi))) == pytest.approx(res.amplitude_rad[0, 0, j], rel=1e-4)
+    assert res.amplitude_rad[0, 0, 0] > 10 * res.amplitude_rad[0, 0, 1]
+
+
+@pytest.mark.parametrize("keep", [[(0, 0, 2)], [(0, 0, 0, 0)], [(0, 1.0)], [(0, True)], [(0,)], [5]])
+def test_bad_keep_is_refused_before_any_work(keep, standard_params):
+    params = standard_params.replace(C_psi=np.array([15.0, 60.0]))
+    t0 = time.perf_counter()
+    with pytest.raises(sj.ArgumentError, match="keep"):
+        sj.sweep(params, [30.0], t_final=T_FINAL, window=WINDOW, keep=keep, progress=False)
+    assert time.perf_counter() - t0 < 2.0  # nothing was solved
+
+
 @pytest.mark.parametrize("kw,match", [
     (dict(speeds=[-1.0]), "speeds"), (dict(realisations=2), "realisations"), (dict(window=1.0), "window"),
     (dict(strategy="fast"), "strategy"), (dict(seed=-1), "seed"), (dict(chunk_size=0), "chunk_size"),
@@ -207,14 +228,14 @@ _RESUME_SCRIPT = textwrap.dedent("""
     import sys, numpy as np, shimmy_jax as sj
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
     sj.sweep(p, np.linspace(5.0, 60.0, 16), sj.RoughRunway(), 2, seed=1, t_final=0.6, window=0.3,
-             chunk_size=2, out_dir=sys.argv[1], progress=False)
+             chunk_size=2, lockstep_block=2, out_dir=sys.argv[1], progress=False)
 """)
 
 
 def _resume_args(out_dir=None):
     return dict(params=sj.NLG5Params.defaults().replace(**STANDARD_SHIMMY).with_load_rule(),
                 speeds=np.linspace(5.0, 60.0, 16), runway=sj.RoughRunway(), realisations=2, seed=1,
-                t_final=0.6, window=0.3, chunk_size=2, out_dir=out_dir, progress=False)
+                t_final=0.6, window=0.3, chunk_size=2, lockstep_block=2, out_dir=out_dir, progress=False)
 
 
 def test_resume_after_kill_equals_uninterrupted_run(tmp_path):
@@ -270,9 +291,10 @@ _SHARD_SCRIPT = textwrap.dedent("""
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
     out = {}
     for strategy in sys.argv[1:]:
+        block = dict(lockstep_block=2) if strategy == "lockstep" else {}  # four blocks, one per device
         for devices in (jax.devices(), jax.devices()[:1]):
             r = sj.sweep(p, [10.0, 25.0, 40.0, 55.0], sj.RoughRunway(), 2, seed=2, t_final=0.6, window=0.3,
-                         strategy=strategy, devices=devices, progress=False)
+                         strategy=strategy, devices=devices, progress=False, **block)
             out[f"{strategy}-{len(devices)}"] = r.amplitude_rad.tolist()
     print(json.dumps(out))
 """)
