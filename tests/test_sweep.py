@@ -196,12 +196,15 @@ def test_keep_picks_the_parameter_set_asked_for(standard_params):
 
 
 @pytest.mark.parametrize("keep", [[(0, 0, 2)], [(0, 0, 0, 0)], [(0, 1.0)], [(0, True)], [(0,)], [5]])
-def test_bad_keep_is_refused_before_any_work(keep, standard_params):
+def test_bad_keep_is_refused_before_any_work(keep, standard_params, monkeypatch):
     params = standard_params.replace(C_psi=np.array([15.0, 60.0]))
-    t0 = time.perf_counter()
+
+    def solved(*args):
+        raise AssertionError("a chunk was solved before keep was checked")
+
+    monkeypatch.setattr(sj._sweep, "_fetch", solved)
     with pytest.raises(sj.ArgumentError, match="keep"):
         sj.sweep(params, [30.0], t_final=T_FINAL, window=WINDOW, keep=keep, progress=False)
-    assert time.perf_counter() - t0 < 2.0  # nothing was solved
 
 
 @pytest.mark.parametrize("kw,match", [
