@@ -10,8 +10,8 @@ Three kinds:
 * `RoughRunway`: the statistics of a random runway (the spec's two-sided PSD
   S(Omega) = sigma_r^2 alpha_r / (pi (alpha_r^2 + Omega^2)), Omega in rad/m).
   `RoughRunway.realise(key)` draws one profile, a `HarmonicRunway`: a sum of
-  cosines with random phases, so q and dq/dx are analytic and smooth. Many
-  realisations batch with `jax.vmap(rough.realise)(keys)`.
+  cosines with random wavenumbers and phases, so q and dq/dx are analytic and
+  smooth. Many realisations batch with `jax.vmap(rough.realise)(keys)`.
 * `MeasuredRunway`: a measured profile (distance, height) interpolated by a C1
   cubic Hermite spline (`diffrax.CubicInterpolation`); `MeasuredRunway.from_csv`.
 """
@@ -96,10 +96,11 @@ class HarmonicRunway(Runway):
     """One realisation of a random runway: q(x) = sum_k A_k cos(Omega_k x + phi_k).
 
     Built by `RoughRunway.realise`; fields may carry a leading batch axis (one
-    realisation per lane) under `vmap`.
+    realisation per lane) under `vmap`. The wavenumbers, like the phases, belong to the
+    realisation.
 
     Attributes:
-        omegas: wavenumbers Omega_k, rad/m, shape (n_harmonics,).
+        omegas: wavenumbers Omega_k, rad/m, shape (n_harmonics,) (the same as the phases).
         amplitudes: amplitudes A_k, m, shape (n_harmonics,).
         phases: phases phi_k, rad, shape (n_harmonics,).
     """
@@ -121,17 +122,40 @@ class HarmonicRunway(Runway):
 
 
 class RoughRunway(eqx.Module):
-    """A random runway with the spec's PSD, by harmonic superposition with random phases.
+    """A random runway with the spec's PSD, by harmonic superposition with random wavenumbers and phases.
 
     The band omega_min..omega_max (rad/m) is split into `n_harmonics` bins of equal
-    width in log(Omega). Harmonic k sits at the geometric centre of bin k and carries
-    exactly the variance the PSD puts into the bin (both signs of Omega):
+    width in log(Omega) (`bin_edges`). Harmonic k carries exactly the variance the PSD
+    puts into bin k, lo_k <= |Omega| < hi_k (both signs of Omega):
 
-        A_k^2 / 2 = (2 sigma_r^2 / pi) (atan(Omega_hi / alpha_r) - atan(Omega_lo / alpha_r)),
+        A_k^2 / 2 = V_k = (2 sigma_r^2 / pi) (atan(hi_k / alpha_r) - atan(lo_k / alpha_r)),
 
-    so the ensemble variance of q is sigma_r^2 times `variance_share`. The phases are
-    independent and uniform on [0, 2 pi) from a JAX PRNG key. A profile is therefore
-    smooth (analytic) in x and in time, with q and dq/dx evaluated exactly.
+    so the ensemble variance of q is sigma_r^2 times `variance_share`. Each realisation
+    draws, from its JAX PRNG key, the phases phi_k independent and uniform on [0, 2 pi)
+    and, independently of them, the wavenumbers Omega_k inside their bins with density
+    proportional to the PSD there, p_k(Omega) = 2 S(Omega) / V_k on [lo_k, hi_k). Its CDF is
+    (atan(Omega / alpha_r) - atan(lo_k / alpha_r)) / (atan(hi_k / alpha_r) - atan(lo_k / alpha_r)),
+    inverted in closed form: with u uniform on [0, 1),
+
+        Omega_k = (lo_k + alpha_r t) / (1 - lo_k t / alpha_r),   t = tan(u D_k),
+        D_k = atan(hi_k / alpha_r) - atan(lo_k / alpha_r)
+
+    (the tangent's addition formula, accurate at both ends of the band; the denominator stays
+    above (alpha_r^2 + lo_k^2) / (alpha_r^2 + lo_k hi_k)).
+
+    Why the ensemble then has exactly the spec's PSD in the band: the phases are uniform, so
+    the profile is stationary with autocovariance
+
+        E[q(x) q(x + xi)] = sum_k (A_k^2 / 2) E[cos(Omega_k xi)]
+                          = sum_k V_k int_bin_k p_k(Omega) cos(Omega xi) dOmega
+                          = sum_k int_bin_k 2 S(Omega) cos(Omega xi) dOmega
+                          = int_{omega_min <= |Omega| < omega_max} S(Omega) exp(i Omega xi) dOmega,
+
+    the Fourier pair of S restricted to the band (S is even). Harmonics at fixed wavenumbers
+    would give a line spectrum instead, with no power between the lines. One realisation still
+    has a single line per bin; its spectrum is continuous only over the ensemble.
+
+    A profile is smooth (analytic) in x and in time, with q and dq/dx evaluated exactly.
 
     Defaults: the paper's "very poor" runway (sigma_r = 0.032 m, alpha_r = 0.127 rad/m),
     band 2 pi / 500 m .. 2 pi / 0.25 m = 0.01257..25.13 rad/m (wavelengths from 500 m, longer
@@ -168,27 +192,57 @@ class RoughRunway(eqx.Module):
         """Share of sigma_r^2 held by the band (exact, from the PSD's integral)."""
         return roughness_variance_share(self.omega_min, self.omega_max, self.alpha_r)
 
+    def bin_edges(self) -> np.ndarray:
+        """Edges of the harmonics' bins, rad/m, shape (n_harmonics + 1,): bin k is edges[k] <= Omega < edges[k + 1]."""
+        return np.geomspace(self.omega_min, self.omega_max, self.n_harmonics + 1)
+
     def harmonics(self) -> tuple[np.ndarray, np.ndarray]:
-        """Wavenumbers (rad/m) and amplitudes (m) of the harmonics, shape (n_harmonics,) each."""
-        edges = np.geomspace(self.omega_min, self.omega_max, self.n_harmonics + 1)
+        """Geometric centres of the bins (rad/m) and amplitudes of the harmonics (m), shape (n_harmonics,) each.
+
+        The amplitudes are those of every realisation; a realisation's wavenumbers are drawn
+        inside the bins (`bin_edges`, `wavenumbers`), so the centres only label the bins.
+        """
+        edges = self.bin_edges()
         centres = np.sqrt(edges[:-1] * edges[1:])
         # Variance of each bin for both signs of Omega: exact integral of the two-sided PSD.
         var = 2.0 * self.sigma_r**2 / np.pi * np.diff(np.arctan(edges / self.alpha_r))
         return centres, np.sqrt(2.0 * var)
 
+    def _keys(self, key: PRNGKeyArray) -> tuple[PRNGKeyArray, PRNGKeyArray]:
+        """The phases' key and the wavenumbers' key of a realisation (independent streams)."""
+        k_phase, k_omega = jax.random.split(key)
+        return k_phase, k_omega
+
+    def wavenumbers(self, key: PRNGKeyArray) -> Float[Array, " n"]:
+        """A realisation's wavenumbers Omega_k, rad/m, shape (n_harmonics,): one in each bin, density ~ PSD.
+
+        Inverse-CDF draw (see the class docstring); the same as `realise(key).omegas`.
+        """
+        edges = self.bin_edges()
+        lo, hi = edges[:-1], edges[1:]
+        a = self.alpha_r
+        # atan(hi/a) - atan(lo/a) without cancellation (lo, hi > 0).
+        width = np.arctan((hi - lo) * a / (a * a + lo * hi))
+        u = jax.random.uniform(self._keys(key)[1], (self.n_harmonics,), jnp.float64)
+        t = jnp.tan(u * width)
+        omegas = (lo + a * t) / (1.0 - (lo / a) * t)
+        return jnp.clip(omegas, lo, hi)
+
     def realise(self, key: PRNGKeyArray) -> HarmonicRunway:
-        """Draws one profile from a JAX PRNG key (jittable, vmappable over keys)."""
-        omegas, amps = self.harmonics()
-        phases = jax.random.uniform(key, (self.n_harmonics,), jnp.float64, 0.0, 2.0 * math.pi)
-        return HarmonicRunway(jnp.asarray(omegas), jnp.asarray(amps), phases)
+        """Draws one profile, its wavenumbers and phases, from a JAX PRNG key (jittable, vmappable over keys)."""
+        _, amps = self.harmonics()
+        phases = jax.random.uniform(self._keys(key)[0], (self.n_harmonics,), jnp.float64, 0.0, 2.0 * math.pi)
+        return HarmonicRunway(self.wavenumbers(key), jnp.asarray(amps), phases)
 
     def tabulate(self, keys: PRNGKeyArray, length: float, dx: float = 0.02) -> TabulatedRunway:
         """Tabulates the realisations of `keys` on 0 <= x <= length (m) with spacing `dx` (m).
 
-        Node values are exact (the same sum as `realise(key).profile`), computed as a
-        complex matrix product: with x = x_J + s_j (block starts x_J, offsets s_j),
+        Node values are exact (the same sum as `realise(key).profile`, with that
+        realisation's wavenumbers and phases), computed per realisation as a complex matrix
+        product: with x = x_J + s_j (block starts x_J, offsets s_j),
         sum_k c_k exp(i Omega_k x) = sum_k [c_k exp(i Omega_k x_J)] exp(i Omega_k s_j), so
-        only (blocks + block length) x n_harmonics sines and cosines are evaluated.
+        only (blocks + block length) x n_harmonics sines and cosines are evaluated per
+        realisation.
 
         The quintic Hermite interpolant between nodes is within about
         (Omega_max dx)^6 / 46080 of q and (Omega_max dx)^5 / 2000 of dq/dx for the shortest
@@ -206,9 +260,8 @@ class RoughRunway(eqx.Module):
         length = float(check_arg("length", length, "positive", "m"))
         dx = float(check_arg("dx", dx, "positive", "m"))
         n = int(math.ceil(length / dx)) + 2
-        omegas, amps = self.harmonics()
-        phases = jax.vmap(lambda k: self.realise(k).phases)(keys)
-        q, dq, d2q = _tabulate_harmonics(jnp.asarray(omegas), jnp.asarray(amps), phases, dx, n)
+        lanes = _realise_many(self, keys)
+        q, dq, d2q = _tabulate_harmonics(lanes.omegas, lanes.amplitudes[0], lanes.phases, dx, n)
         return TabulatedRunway(q, dq, d2q, jnp.asarray(dx, jnp.float64), jnp.zeros((), jnp.int32))
 
     def describe(self) -> dict:
@@ -217,6 +270,7 @@ class RoughRunway(eqx.Module):
             "kind": "rough", "sigma_r_m": self.sigma_r, "alpha_r_rad_per_m": self.alpha_r,
             "omega_min_rad_per_m": self.omega_min, "omega_max_rad_per_m": self.omega_max,
             "n_harmonics": int(self.n_harmonics), "variance_share": self.variance_share,
+            "wavenumbers": "random in bin, density ~ PSD",
         }
 
 
@@ -292,22 +346,31 @@ class MeasuredRunway(Runway):
         return self.interpolation.evaluate(x), self.interpolation.derivative(x)
 
 
+@eqx.filter_jit
+def _realise_many(rough: RoughRunway, keys: PRNGKeyArray) -> HarmonicRunway:
+    """`rough.realise` over a batch of keys, compiled once per runway's settings (rows = realisations)."""
+    return jax.vmap(rough.realise)(keys)
+
+
 @jax.jit(static_argnums=(3, 4))
 def _tabulate_harmonics(omegas, amps, phases, dx: float, n: int):
-    """q, dq/dx, d2q/dx2 of sum_k A_k cos(Omega_k x + phi_k) at x = j dx, j < n; rows = realisations."""
+    """q, dq/dx, d2q/dx2 of sum_k A_k cos(Omega_k x + phi_k) at x = j dx, j < n; rows = realisations.
+
+    `omegas` and `phases` have shape (realisations, K), `amps` (K,).
+    """
     block = int(math.ceil(math.sqrt(n)))
     n_blocks = -(-n // block)
     s = jnp.arange(block) * dx  # offsets inside a block
     x0 = jnp.arange(n_blocks) * (block * dx)  # block starts
-    inner = jnp.exp(1j * omegas[:, None] * s[None, :])  # (K, block)
 
-    def one(phi):
-        outer = amps * jnp.exp(1j * (phi + omegas * x0[:, None]))  # (blocks, K)
-        weights = jnp.stack([outer, outer * (1j * omegas), outer * (-(omegas**2))])  # q, q', q''
+    def one(om, phi):
+        inner = jnp.exp(1j * om[:, None] * s[None, :])  # (K, block)
+        outer = amps * jnp.exp(1j * (phi + om * x0[:, None]))  # (blocks, K)
+        weights = jnp.stack([outer, outer * (1j * om), outer * (-(om**2))])  # q, q', q''
         vals = jnp.real(jnp.einsum("mbk,kj->mbj", weights, inner)).reshape(3, -1)[:, :n]
         return vals[0], vals[1], vals[2]
 
-    return jax.vmap(one)(phases)
+    return jax.vmap(one)(omegas, phases)
 
 
 class TabulatedRunway(Runway):

@@ -4,6 +4,7 @@ Targets come from the spec's PSD, written out here independently of the package:
 S(Omega) = sigma_r^2 alpha_r / (pi (alpha_r^2 + Omega^2)), two-sided, Omega in rad/m.
 """
 
+import functools
 import math
 
 import jax
@@ -12,6 +13,7 @@ import numpy as np
 import pytest
 import scipy.integrate
 import scipy.signal
+import scipy.stats
 
 import shimmy_jax as sj
 
@@ -61,8 +63,9 @@ def test_ensemble_variance_within_statistical_bound():
 
 def test_psd_of_long_profiles_matches_target():
     """Welch PSD of 16 profiles of 4 km. In bands made of whole harmonic bins (the documented
-    log-equal bins) the power equals the PSD's integral up to window leakage (1 %); in octave
-    bands up to the share of one line falling on either side of an edge (10 %)."""
+    log-equal bins) the power equals the PSD's integral up to window leakage (1 %), wherever the
+    lines fall inside their bins; in octave bands up to the share of the bin that straddles
+    each edge (10 %)."""
     rough = sj.RoughRunway()
     dx = 0.05
     table = rough.tabulate(jax.random.split(jax.random.key(5), 16), 4000.0, dx)
@@ -83,6 +86,105 @@ def test_psd_of_long_profiles_matches_target():
         assert est == pytest.approx(band_variance(lo, 2 * lo), rel=0.10), lo
 
 
+BIN_EDGES = BAND[0] * (BAND[1] / BAND[0]) ** (np.arange(129) / 128)  # the documented log-equal bins
+
+
+@functools.lru_cache(maxsize=1)
+def _ensemble_periodogram(n_realisations=64, length=2000.0, dx=0.05, seed=21):
+    """Two-sided periodogram, m^2/(rad/m), of `n_realisations` profiles of `length` m sampled every
+    `dx` m, one row per realisation: P(Omega_m) = dx / (2 pi sum w^2) |sum_n w_n q_n exp(-i Omega_m n dx)|^2
+    with a periodic Hann window w (its side lobes fall as Omega^-6, so the 10^4:1 range of the PSD
+    leaks nothing measurable), Omega_m = 2 pi m / (N dx); its sum over all m times 2 pi / (N dx) is the
+    windowed variance. Returns (Omega, P)."""
+    n = int(round(length / dx))
+    keys = jax.random.split(jax.random.key(seed), n_realisations)
+    q = np.asarray(sj.RoughRunway().tabulate(keys, length, dx).q)[:, :n]
+    w = scipy.signal.windows.hann(n, sym=False)
+    spec = np.fft.rfft(q * w, axis=-1)
+    return 2 * np.pi * np.fft.rfftfreq(n, dx), dx / (2 * np.pi * np.sum(w**2)) * np.abs(spec) ** 2
+
+
+@pytest.mark.parametrize("omega0", [0.05, 0.1, 0.3, 1.0, 3.0, 10.0, 15.0])
+def test_ensemble_psd_is_continuous_and_matches_target(omega0):
+    """The ensemble-average periodogram equals S(Omega) everywhere in the band, not only on average
+    over the harmonic bins.
+
+    A single profile has one line per harmonic bin, so the power in a band narrower than a bin is
+    a count of lines, not a chi-square variable: the statistic is the periodogram summed over 16
+    half-bin-wide bands (in log Omega) centred on omega0 r^j, j = -8..7, r = the bins' ratio, i.e.
+    at omega0's place inside 16 consecutive bins, over 64 profiles of 2 km. The expected count of
+    lines in it is 16 x 64 / 2 = 512, so its relative standard error is about
+    sqrt((1 - 1/2) / 512) = 3 % (less where the window's resolution, 2 pi / 2 km = 0.003 rad/m,
+    spreads a line over several bands). The 64 realisations are independent, so the test compares
+    the mean with S summed over the same periodogram bins within 4 standard errors estimated from
+    the 64 per-profile values, and requires that standard error to be below 5 %. Harmonics fixed at
+    the bins' geometric centres fail it at 1, 3, 10 and 15 rad/m (all lines inside or all outside
+    the bands: ratio about 2 or about 0)."""
+    omega, P = _ensemble_periodogram()
+    h = math.log(BAND[1] / BAND[0]) / 128
+    k0 = math.floor(math.log(omega0 / BAND[0]) / h)
+    rho = math.log(omega0 / BAND[0]) / h - k0  # omega0's place inside its bin, 0..1
+    sel = np.zeros(omega.shape, bool)
+    for k in range(k0 - 8, k0 + 8):
+        lo, hi = BAND[0] * math.exp((k + rho - 0.25) * h), BAND[0] * math.exp((k + rho + 0.25) * h)
+        sel |= (omega >= lo) & (omega < hi)
+    ratio = P[:, sel].sum(axis=1) / psd(omega[sel]).sum()
+    mean, se = ratio.mean(), ratio.std(ddof=1) / math.sqrt(ratio.size)
+    assert se < 0.05, (omega0, mean, se)
+    assert abs(mean - 1) < 4 * se, (omega0, mean, se)
+
+
+def _bin_cdf(omega, lo, hi):
+    """CDF on [lo, hi) of the density proportional to the PSD, by quadrature of `psd`."""
+    return np.array([scipy.integrate.quad(psd, lo, w)[0] for w in np.atleast_1d(omega)]) \
+        / scipy.integrate.quad(psd, lo, hi)[0]
+
+
+def test_wavenumbers_lie_in_their_bins_and_carry_the_bins_variance():
+    rough = sj.RoughRunway()
+    np.testing.assert_allclose(rough.bin_edges(), BIN_EDGES, rtol=1e-13)
+    centres, amps = rough.harmonics()
+    assert np.all((BIN_EDGES[:-1] < centres) & (centres < BIN_EDGES[1:]))
+    np.testing.assert_allclose(0.5 * amps**2, [band_variance(lo, hi) for lo, hi in zip(BIN_EDGES[:-1], BIN_EDGES[1:])],
+                               rtol=1e-9)
+    keys = jax.random.split(jax.random.key(3), 256)
+    lanes = jax.vmap(rough.realise)(keys)
+    om = np.asarray(lanes.omegas)
+    assert om.shape == np.asarray(lanes.phases).shape == (256, 128)
+    assert np.all((BIN_EDGES[:-1] <= om) & (om <= BIN_EDGES[1:]))
+    np.testing.assert_array_equal(om, np.asarray(jax.vmap(rough.wavenumbers)(keys)))
+    assert len(np.unique(om[:, 60])) == 256  # drawn per realisation, not fixed
+    np.testing.assert_allclose(np.asarray(lanes.variance), SIGMA**2 * rough.variance_share, rtol=1e-12)
+    ph = np.asarray(lanes.phases).ravel()
+    assert ph.min() >= 0 and ph.max() < 2 * np.pi
+    assert scipy.stats.kstest(ph / (2 * np.pi), "uniform").pvalue > 1e-3
+
+
+def test_wavenumbers_follow_the_psd_inside_their_bins():
+    """Kolmogorov-Smirnov against the CDF of the PSD-proportional density (quadrature here): wide
+    bins (4 harmonics, 6.7:1 each), where the density changes 14:1 to 44:1 across the upper three and
+    a uniform or log-uniform draw is rejected, and the default 128 bins pooled (each draw mapped through its
+    bin's CDF). The phases are independent of the wavenumbers (correlation within 4 / sqrt(n))."""
+    keys = jax.random.split(jax.random.key(8), 2000)
+    wide = sj.RoughRunway(n_harmonics=4)
+    om = np.asarray(jax.vmap(wide.wavenumbers)(keys))
+    edges = BAND[0] * (BAND[1] / BAND[0]) ** (np.arange(5) / 4)
+    for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
+        x = om[:, k]
+        assert scipy.stats.kstest(x, lambda w: _bin_cdf(w, lo, hi)).pvalue > 1e-3, k
+        if k >= 1:  # bin 0 (0.013-0.084 rad/m) lies below alpha_r: the density changes only 1.4:1 there
+            assert scipy.stats.kstest(x, "uniform", args=(lo, hi - lo)).pvalue < 1e-6, k
+            assert scipy.stats.kstest(np.log(x), "uniform", args=(np.log(lo), np.log(hi / lo))).pvalue < 1e-6, k
+
+    rough = sj.RoughRunway()
+    lanes = jax.vmap(rough.realise)(keys[:64])
+    om, ph = np.asarray(lanes.omegas), np.asarray(lanes.phases)
+    u = np.concatenate([_bin_cdf(om[:, k], lo, hi) for k, (lo, hi) in enumerate(zip(BIN_EDGES[:-1], BIN_EDGES[1:]))])
+    assert scipy.stats.kstest(u, "uniform").pvalue > 1e-3
+    v = np.concatenate([ph[:, k] for k in range(128)]) / (2 * np.pi)
+    assert abs(np.corrcoef(u, v)[0, 1]) < 4 / math.sqrt(u.size)
+
+
 def test_same_seed_same_profile_bit_for_bit():
     rough = sj.RoughRunway()
     xs = jnp.linspace(0.0, 300.0, 1001)
@@ -92,6 +194,12 @@ def test_same_seed_same_profile_bit_for_bit():
     np.testing.assert_array_equal(np.asarray(a[0]), np.asarray(b[0]))
     np.testing.assert_array_equal(np.asarray(a[1]), np.asarray(b[1]))
     assert not np.allclose(np.asarray(a[0]), np.asarray(c[0]))
+    wa = rough.realise(jax.random.fold_in(jax.random.key(7), 3))
+    wb = rough.realise(jax.random.fold_in(jax.random.key(7), 3))
+    wc = rough.realise(jax.random.fold_in(jax.random.key(7), 4))
+    np.testing.assert_array_equal(np.asarray(wa.omegas), np.asarray(wb.omegas))
+    np.testing.assert_array_equal(np.asarray(wa.phases), np.asarray(wb.phases))
+    assert np.all(np.asarray(wa.omegas) != np.asarray(wc.omegas))
     keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(7), r))(jnp.arange(5, dtype=jnp.uint32))
     t1 = rough.tabulate(keys, 50.0)
     t2 = rough.tabulate(keys[2:4], 50.0)
