@@ -118,8 +118,9 @@ def test_ensemble_psd_is_continuous_and_matches_target(omega0):
     spreads a line over several bands). The 64 realisations are independent, so the test compares
     the mean with S summed over the same periodogram bins within 4 standard errors estimated from
     the 64 per-profile values, and requires that standard error to be below 5 %. Harmonics fixed at
-    the bins' geometric centres fail it at 1, 3, 10 and 15 rad/m (all lines inside or all outside
-    the bands: ratio about 2 or about 0)."""
+    the bins' geometric centres fail it from 0.1 to 15 rad/m (ratio 0.83, 1.82, 1.79, 0.0005, 2.00
+    and 1.98 at 0.1, 0.3, 1, 3, 10 and 15 rad/m: all lines inside or all outside the bands) and pass
+    at 0.05 rad/m, where the bins are as narrow as the resolution."""
     omega, P = _ensemble_periodogram()
     h = math.log(BAND[1] / BAND[0]) / 128
     k0 = math.floor(math.log(omega0 / BAND[0]) / h)
