@@ -31,7 +31,7 @@ from jaxtyping import Array, Float
 from ._errors import ArgumentError
 from ._params import check_arg
 
-__all__ = ["steady_amplitude", "smooth_amplitude", "window_grid"]
+__all__ = ["steady_amplitude", "smooth_amplitude", "parabolic_peak", "window_grid"]
 
 
 def window_grid(t_final: float, window: float, dt_sample: float) -> np.ndarray:
@@ -70,15 +70,31 @@ def steady_amplitude(samples: Float[Array, "... n"], equilibrium=0.0) -> Float[A
     k = jnp.argmax(jnp.abs(d), axis=-1)
     kc = jnp.clip(k, 1, n - 2)
     a, b, c = (jnp.take_along_axis(d, (kc + s)[..., None], axis=-1)[..., 0] for s in (-1, 0, 1))
+    refined = parabolic_peak(a, b, c, k, n, peak=jnp.max(jnp.abs(d), axis=-1))
+    return jnp.where(jnp.any(jnp.isnan(d), axis=-1), jnp.nan, refined)
+
+
+def parabolic_peak(a, b, c, k, n: int, peak=None):
+    """The largest |sample| refined by the vertex of the parabola through the samples a, b, c (b the largest |sample|).
+
+    Args:
+        a, b, c: the samples before, at and after the largest |sample|, shape (...).
+        k: the index of b among the n samples; at either end (k = 0 or n - 1) the peak is |b|.
+        n: number of samples.
+        peak: the largest |sample| (default |b|; differs from |b| only where k is at an end and
+            a, b, c are the first or last three samples).
+
+    Returns:
+        The refined peak, shape (...): the vertex where b is a genuine interior peak of |samples|
+        (the parabola opens away from zero), else |b|.
+    """
     curv = a - 2.0 * b + c
-    # A genuine interior peak of |d|: the parabola opens away from zero (b * curv < 0).
-    interior = (k == kc) & (b * curv < 0)
+    interior = (k >= 1) & (k <= n - 2) & (b * curv < 0)
     safe = jnp.where(interior, curv, -1.0)
     offset = jnp.clip(0.5 * (a - c) / safe, -1.0, 1.0)
     vertex = b - 0.25 * (a - c) * offset
-    peak = jnp.max(jnp.abs(d), axis=-1)
-    refined = jnp.where(interior, jnp.maximum(jnp.abs(vertex), peak), peak)
-    return jnp.where(jnp.any(jnp.isnan(d), axis=-1), jnp.nan, refined)
+    peak = jnp.abs(b) if peak is None else peak
+    return jnp.where(interior, jnp.maximum(jnp.abs(vertex), peak), peak)
 
 
 def smooth_amplitude(samples: Float[Array, "... n"], equilibrium=0.0) -> Float[Array, ...]:
