@@ -47,3 +47,16 @@ class SolverFailure(ShimmyError, RuntimeError):
             f"solve failed at t = {result.t_failed:.6g} s with status "
             f"'{result.status}': {result.message}"
         )
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """A sweep stopped by SIGINT: the finished chunks are kept (in `out_dir`, if one was given).
+
+    Attributes:
+        finished: chunks finished (and saved).
+        total: chunks of the sweep.
+    """
+
+    def __init__(self, message: str, finished: int = 0, total: int = 0):
+        super().__init__(message)
+        self.finished, self.total = finished, total

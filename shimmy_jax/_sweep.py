@@ -8,8 +8,13 @@ so memory is (lanes x window samples) and never grows with the number of solver
 steps. The amplitude is taken relative to `model.equilibrium(params, V)` on
 `model.angle`.
 
-Two batching strategies:
+Three batching strategies:
 
+* ``"fused"`` (the default): every lane its own Dopri5 solve with its own step size, the
+  lanes of a fixed block advanced together by one fused `lax.while_loop`
+  (`shimmy_jax._fused`), with the amplitude measures accumulated inside the loop; blocks are
+  handed to the devices independently (`shimmy_jax._lanes`). It is Diffrax's Dopri5 and
+  PID controller step for step, without Diffrax's generic loop, and much faster on CPU.
 * ``"lockstep"``: lanes are grouped in fixed blocks of consecutive lanes; a block is
   one ODE state of shape (n_states, lanes), with one shared step size controlled by
   its worst lane (error norm: the maximum over lanes of each lane's RMS error). Lanes
@@ -44,7 +49,10 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
-from ._errors import ArgumentError
+from . import _fused, _lanes
+from ._errors import ArgumentError, SweepInterrupted
+from ._lanes import fetch as _fetch
+from ._lanes import put as _put
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
 from ._params import Parameters, check_arg
 from ._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
@@ -53,16 +61,16 @@ from .models import NLG5, GearModel
 
 __all__ = ["SweepResult", "sweep", "STRATEGIES", "DEFAULT_STRATEGY"]
 
-STRATEGIES = ("lockstep", "vmap")
-DEFAULT_STRATEGY = "lockstep"
-"""The faster strategy on the benchmark's standard sweep (see docs/performance.md)."""
+STRATEGIES = ("fused", "lockstep", "vmap")
+DEFAULT_STRATEGY = "fused"
+"""The fastest strategy on the benchmark's standard sweep (see docs/performance.md)."""
 
 DEFAULT_CHUNK = {"cpu": 256}
-"""Largest default lock-step block and chunk (lanes) per backend; 8192 elsewhere. On this project's
-2-core CPU the standard sweep ran in 9.1 s in blocks of 250 lanes against 10.6 s in one block of 1000
+"""Largest default block and chunk (lanes) per backend; 8192 elsewhere. On this project's 2-core CPU
+the lock-step standard sweep ran in 9.1 s in blocks of 250 lanes against 10.6 s in one block of 1000
 (docs/performance.md): lanes of nearby speeds share a block, and a lock-step block then takes fewer
-steps; on a GPU wide blocks fill the device."""
-FORMAT_VERSION = 2
+steps; a fused block runs until its slowest lane; on a GPU wide blocks fill the device."""
+FORMAT_VERSION = 3
 
 
 # ----- the jitted chunk solves ----------------------------------------------------------------------
@@ -462,6 +470,7 @@ def sweep(
     strategy: str = DEFAULT_STRATEGY,
     chunk_size: int | None = None,
     lockstep_block: int | None = None,
+    block: int | None = None,
     out_dir: str | Path | None = None,
     progress: bool = True,
     keep=None,
@@ -489,8 +498,9 @@ def sweep(
         rtol, atol: tolerances of the PID step-size controller.
         max_steps: solver step limit per lane (lock-step: per block); default 25000 per
             simulated second at rtol 1e-6, growing like rtol^(-1/5).
-        strategy: "lockstep" (default: lanes share a step in blocks, faster on CPU) or "vmap"
-            (independent adaptive solves).
+        strategy: "fused" (default: each lane its own Dopri5 solve, blocks of lanes in one fused
+            loop; the fastest), "lockstep" (lanes share a step in blocks) or "vmap" (independent
+            `diffrax.diffeqsolve` solves under `jax.vmap`).
         chunk_size: lanes per compiled chunk (default: one lock-step block, or for "vmap" equal
             chunks of at most `DEFAULT_CHUNK` for the backend, per device). Rounded up to a whole
             number of lock-step blocks per device; the last chunk is padded. The chunking never
@@ -500,6 +510,11 @@ def sweep(
             last one padded with copies of its own first lane. Default: equal blocks of at most
             `DEFAULT_CHUNK` for the backend (256 on CPU, 8192 elsewhere). It changes results within
             the tolerance, so it is part of the sweep's settings.
+        block: lanes solved together in one fused loop with the fused strategy: consecutive lanes
+            in fixed blocks of this many (the last one padded), one block per device at a time.
+            Default: equal blocks of at most `DEFAULT_CHUNK` for the backend. Lanes never share a
+            step, but the block is part of the settings (results are bit-identical for a block in
+            any chunk size and on any number of devices).
         out_dir: directory for finished chunks; a sweep with the same settings resumes from
             the chunks already there. None: keep everything in memory.
         progress: show a progress bar over chunks on stderr.
@@ -507,7 +522,10 @@ def sweep(
             realisation, param0, ...) index tuples (a pair means the first parameter set), whose
             full trajectories (1 ms grid) are returned in `SweepResult.trajectories`, keyed by
             the tuple as given; a few only.
-        devices: JAX devices to shard lanes over (default: all of `jax.devices()`).
+        devices: JAX devices to shard lanes over (default: all of `jax.devices()`). On CPU, JAX
+            has one device unless `jax.config.update("jax_num_cpu_devices", N)` is set before JAX
+            starts its backend (the command line sets it to the number of cores); the fused
+            strategy then runs one block per core.
         runway_dx: for a `RoughRunway`, the node spacing (m) of the tabulated realisations the
             solver reads (`RoughRunway.tabulate`: exact at the nodes, quintic Hermite between,
             1e-8 relative in q); None evaluates the harmonic sum itself in the vector field
@@ -519,6 +537,9 @@ def sweep(
     Raises:
         ArgumentError: for a bad argument (named, with its accepted range), or an
             `out_dir` holding a sweep with other settings.
+        SweepInterrupted: (a `KeyboardInterrupt`) when SIGINT arrives while the fused strategy
+            runs: it stops within about a segment (0.2 s), keeps every finished chunk in
+            `out_dir` and says how many.
     """
     model = NLG5() if model is None else model
     if not isinstance(model, GearModel):
@@ -570,17 +591,21 @@ def sweep(
     equal = -(-n_lanes // -(-n_lanes // most))  # at most `most` lanes in equal parts: little padding
     # Lock-step lanes share a step within fixed blocks that do not depend on the chunking or the
     # devices; a chunk is a whole number of blocks per device, solved one block per device at a time.
+    if lockstep_block is not None and strategy != "lockstep":
+        raise ArgumentError("lockstep_block", lockstep_block, f"None with strategy '{strategy}' (its lanes share no step)")
+    if block is not None and strategy != "fused":
+        raise ArgumentError("block", block, f"None with strategy '{strategy}' (the fused strategy's block)")
     if strategy == "lockstep":
         block = equal if lockstep_block is None else _check_int("lockstep_block", lockstep_block, 1)
         block = min(block, n_lanes)
-    elif lockstep_block is not None:
-        raise ArgumentError("lockstep_block", lockstep_block, "None with strategy 'vmap' (its lanes share nothing)")
+    elif strategy == "fused":
+        block = min(equal if block is None else _check_int("block", block, 1), n_lanes)
     else:
         block = 1
     if chunk_size is None:
-        chunk_size = block * n_dev if strategy == "lockstep" else equal
+        chunk_size = block * n_dev if strategy != "vmap" else equal
     chunk_size = _check_int("chunk_size", chunk_size, 1)
-    unit = block * n_dev  # every device holds whole blocks
+    unit = block * n_dev if strategy == "lockstep" else block  # lock-step: every device holds whole blocks
     chunk_size = -(-min(chunk_size, -(-n_lanes // block) * block) // unit) * unit
     n_chunks = -(-n_lanes // chunk_size)
 
@@ -609,6 +634,7 @@ def sweep(
         "strategy": strategy,
         "chunk_size": chunk_size,
         "lockstep_block": block if strategy == "lockstep" else None,
+        "block": block if strategy == "fused" else None,
     }
     if keep:
         _check_keep_size(keep, t_final, model)
@@ -674,38 +700,49 @@ def sweep(
                 if data is not None:
                     done[k] = data
 
-    compile_s = 0.0
-    compiled = None
     todo = [k for k in range(n_chunks) if k not in done]
-    if todo:
-        args0 = (*statics, *lane_inputs(todo[0] * chunk_size), *scalars)
-        key = _cache_key(statics, args0, max_steps, devices)
-        compiled = _COMPILED.get(key)
-        if compiled is None:
-            t0 = time.perf_counter()
-            compiled = _chunk_jit.lower(*args0, max_steps).compile()
-            compile_s = time.perf_counter() - t0
-            _COMPILED[key] = compiled
-    t_run0 = time.perf_counter()
     bar = tqdm(total=n_chunks, initial=len(done), desc="sweep chunks", unit="chunk", disable=not progress,
                leave=False)
+
+    def finish_chunk(k, data):
+        if out_path is not None and jax.process_index() == 0:
+            _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, sha256=_digest(d), **d))
+        done[k] = data
+        bar.update(1)
+
+    t_run0 = time.perf_counter()
     try:
-        for k in todo:
-            n_real = min(chunk_size, n_lanes - k * chunk_size)
-            parts = []
-            for start in range(k * chunk_size, k * chunk_size + n_real, width):
-                out = _fetch(compiled(*statics, *lane_inputs(start), *scalars, max_steps))
-                parts.append({f: np.asarray(out[f]) for f in _FIELDS})
-            data = {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS}
-            if out_path is not None and jax.process_index() == 0:
-                _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, sha256=_digest(d), **d))
-            done[k] = data
-            bar.update(1)
+        if strategy == "fused":
+            compile_s = _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds_arr, i_v, i_r, i_p,
+                                     n_lanes, chunk_size, todo, (seed, ts, psi0, rtol, atol, max_steps), finish_chunk)
+        else:
+            compile_s = 0.0
+            if todo:
+                args0 = (*statics, *lane_inputs(todo[0] * chunk_size), *scalars)
+                key = _cache_key(statics, args0, max_steps, devices)
+                compiled = _COMPILED.get(key)
+                if compiled is None:
+                    t0 = time.perf_counter()
+                    compiled = _chunk_jit.lower(*args0, max_steps).compile()
+                    compile_s = time.perf_counter() - t0
+                    _COMPILED[key] = compiled
+            for k in todo:
+                n_real = min(chunk_size, n_lanes - k * chunk_size)
+                parts = []
+                for start in range(k * chunk_size, k * chunk_size + n_real, width):
+                    out = _fetch(compiled(*statics, *lane_inputs(start), *scalars, max_steps))
+                    parts.append({f: np.asarray(out[f]) for f in _FIELDS})
+                finish_chunk(k, {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS})
+    except KeyboardInterrupt:
+        where = (f"; they are saved in {out_path}: run the same sweep again to resume from them"
+                 if out_path is not None else "")
+        raise SweepInterrupted(f"sweep interrupted: {len(done)} of {n_chunks} chunks finished{where}",
+                               finished=len(done), total=n_chunks) from None
     finally:
         bar.close()
         if lock is not None:
             lock.close()
-    run_s = time.perf_counter() - t_run0
+    run_s = time.perf_counter() - t_run0 - compile_s
 
     full = {f: np.concatenate([done[k][f] for k in range(n_chunks)]) for f in _FIELDS}
     res_shape = (speeds_arr.size, realisations, *batch_shape)
@@ -730,23 +767,43 @@ def sweep(
     )
 
 
-def _put(x: np.ndarray, sharding) -> jax.Array:
-    """A global array with `sharding`, built from the full host array every process holds.
+def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v, i_r, i_p, n_lanes, chunk_size,
+                 todo, scalars, finish_chunk) -> float:
+    """Solves the chunks `todo` with the fused strategy; `finish_chunk(k, data)` gets each chunk. Returns compile s."""
+    seed, ts, psi0, rtol, atol, max_steps = scalars
+    plan = _lanes.FusedPlan(model, mode, rw, None if n_p == 1 else 0, block, devices, ts.size)
+    per_chunk = chunk_size // block
+    n_blocks = -(-n_lanes // block)
+    blocks = [b for k in todo for b in range(k * per_chunk, min((k + 1) * per_chunk, n_blocks))]
+    pending: dict[int, dict] = {}
 
-    (`make_array_from_callback` places each device's shard; unlike `device_put` it also works
-    when the devices belong to several processes under `jax.distributed`.)
-    """
-    x = np.asarray(x)
-    return jax.make_array_from_callback(x.shape, sharding, lambda index: x[index])
+    def lane_inputs(b):
+        sel = np.arange(b * block, (b + 1) * block)
+        sel = np.where(sel < n_lanes, sel, b * block)  # a last, partial block: copies of its own first lane
+        p = jax.tree_util.tree_map(lambda a: a[i_p[sel]], flat_params)
+        return p, speeds[i_v[sel]], i_r[sel].astype(np.uint32)
 
+    def on_block(b, data):
+        pending[b] = data
+        k = b // per_chunk
+        members = range(k * per_chunk, min((k + 1) * per_chunk, n_blocks))
+        if all(m in pending for m in members):
+            n_real = min(chunk_size, n_lanes - k * chunk_size)
+            parts = [pending.pop(m) for m in members]
+            finish_chunk(k, {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS})
 
-def _fetch(tree):
-    """The full outputs on the host: gathered from every process when there are several."""
-    if jax.process_count() > 1:
-        from jax.experimental import multihost_utils
+    def compiled_for(carry, params, inputs, extra):
+        key = ("fused", type(model), _structure(model), mode, type(rw), _structure(rw), plan.params_axis, block,
+               _structure((carry, params, inputs, extra)), tuple(d.id for d in devices))
+        hit = _COMPILED.get(key)
+        if hit is None:
+            hit = _COMPILED[key] = plan.compile(carry, params, inputs, extra)
+            return hit
+        return hit[0], 0.0
 
-        return multihost_utils.process_allgather(tree, tiled=True)
-    return jax.device_get(tree)
+    host_scalars = (np.uint32(seed), np.asarray(ts, np.float64), np.float64(ts[-1]), np.float64(_fused.t1_floor(ts[-1])),
+                    np.float64(psi0), np.float64(rtol), np.float64(atol), np.int32(max_steps))
+    return _lanes.run_fused(plan, compiled_for, lane_inputs, n_lanes, blocks, host_scalars, on_block)
 
 
 def _structure(obj):

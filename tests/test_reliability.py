@@ -24,8 +24,9 @@ def _args(out_dir=None, **kw):
              speeds=SPEEDS, runway=sj.RoughRunway(), realisations=2, seed=3, t_final=0.5, window=0.25,
              chunk_size=2, out_dir=out_dir, progress=False)
     d.update(kw)
-    if d.get("strategy", "lockstep") == "lockstep":
-        d.setdefault("lockstep_block", 2)  # 12 chunks of one block each
+    strategy = d.get("strategy", "fused")
+    if strategy in ("fused", "lockstep"):
+        d.setdefault("lockstep_block" if strategy == "lockstep" else "block", 2)  # 12 chunks of one block each
     return d
 
 
@@ -76,7 +77,7 @@ _SCRIPT = textwrap.dedent("""
     import sys, numpy as np, shimmy_jax as sj
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
     sj.sweep(p, np.linspace(5.0, 60.0, 12), sj.RoughRunway(), 2, seed=3, t_final=0.5, window=0.25,
-             chunk_size=2, lockstep_block=2, out_dir=sys.argv[1], progress=False)
+             chunk_size=2, block=2, out_dir=sys.argv[1], progress=False)
 """)
 
 
@@ -119,9 +120,19 @@ def test_vmap_strategy_bit_identical_across_chunk_sizes():
         np.testing.assert_array_equal(runs[c].num_steps, runs[2].num_steps)
 
 
+def test_fused_bit_identical_across_chunk_sizes_and_blocks_of_it():
+    """Fused lanes: a chunk of 1, 2 or 3 blocks gives the same bits; lanes never share a step."""
+    runs = {c: sj.sweep(**_args(None, chunk_size=c, block=8)) for c in (8, 16, 24)}
+    assert runs[8].settings["strategy"] == "fused" and runs[8].settings["block"] == 8
+    assert len(np.unique(runs[8].num_steps)) > 12  # every lane its own step sequence
+    for c in (16, 24):
+        for f in ("amplitude_rad", "smooth_amplitude_rad", "num_steps", "num_rejected", "status", "t_end_s"):
+            np.testing.assert_array_equal(getattr(runs[c], f), getattr(runs[8], f))
+
+
 def test_lockstep_bit_identical_across_chunk_sizes():
     """Lock-step lanes share a step within fixed blocks; a chunk of 1, 2 or 3 blocks gives the same bits."""
-    runs = {c: sj.sweep(**_args(None, chunk_size=c, lockstep_block=8)) for c in (8, 16, 24)}
+    runs = {c: sj.sweep(**_args(None, chunk_size=c, strategy="lockstep", lockstep_block=8)) for c in (8, 16, 24)}
     assert len(np.unique(runs[8].num_steps)) == 3  # three blocks, three step sequences
     for c in (16, 24):
         assert runs[c].settings["chunk_size"] == c
@@ -132,7 +143,7 @@ def test_lockstep_bit_identical_across_chunk_sizes():
 
 def test_lockstep_default_blocks_bit_identical_across_chunk_sizes():
     """The default: 264 lanes in two blocks of 132, one or two blocks per chunk."""
-    kw = dict(speeds=np.linspace(5.0, 60.0, 132), t_final=0.3, window=0.1, lockstep_block=None)
+    kw = dict(speeds=np.linspace(5.0, 60.0, 132), t_final=0.3, window=0.1, strategy="lockstep", lockstep_block=None)
     one, both = sj.sweep(**_args(None, chunk_size=None, **kw)), sj.sweep(**_args(None, chunk_size=1000, **kw))
     assert (one.settings["lockstep_block"], one.settings["chunk_size"], both.settings["chunk_size"]) == (132, 132, 264)
     assert np.all(one.status == 0)

@@ -23,7 +23,7 @@ from shimmy_jax.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
 T_FINAL, WINDOW = 0.6, 0.3  # short runs keep the default test run fast
-STRATEGIES = ["lockstep", "vmap"]
+STRATEGIES = ["fused", "lockstep", "vmap"]
 
 
 def _window_samples(run, window=WINDOW):
@@ -86,6 +86,10 @@ def test_sweep_equals_loop_of_simulate(strategy, standard_params):
             assert res.amplitude_rad[i, 0] == pytest.approx(ref, rel=1e-9)
             assert res.smooth_amplitude_rad[i, 0] == pytest.approx(smooth, rel=1e-9)
             assert res.num_steps[i, 0] == run.num_steps
+        elif strategy == "fused":  # the same Dopri5 and controller, other rounding
+            assert res.amplitude_rad[i, 0] == pytest.approx(ref, rel=1e-7)
+            assert res.smooth_amplitude_rad[i, 0] == pytest.approx(smooth, rel=1e-7)
+            assert abs(res.num_steps[i, 0] - run.num_steps) <= 0.01 * run.num_steps
         else:  # shared steps: equal to the solver's tolerance
             assert res.amplitude_rad[i, 0] == pytest.approx(ref, rel=1e-5, abs=1e-9)
             assert res.num_steps[i, 0] >= run.num_accepted
@@ -231,14 +235,14 @@ _RESUME_SCRIPT = textwrap.dedent("""
     import sys, numpy as np, shimmy_jax as sj
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
     sj.sweep(p, np.linspace(5.0, 60.0, 16), sj.RoughRunway(), 2, seed=1, t_final=0.6, window=0.3,
-             chunk_size=2, lockstep_block=2, out_dir=sys.argv[1], progress=False)
+             chunk_size=2, block=2, out_dir=sys.argv[1], progress=False)
 """)
 
 
 def _resume_args(out_dir=None):
     return dict(params=sj.NLG5Params.defaults().replace(**STANDARD_SHIMMY).with_load_rule(),
                 speeds=np.linspace(5.0, 60.0, 16), runway=sj.RoughRunway(), realisations=2, seed=1,
-                t_final=0.6, window=0.3, chunk_size=2, lockstep_block=2, out_dir=out_dir, progress=False)
+                t_final=0.6, window=0.3, chunk_size=2, block=2, out_dir=out_dir, progress=False)
 
 
 def test_resume_after_kill_equals_uninterrupted_run(tmp_path):
@@ -294,7 +298,7 @@ _SHARD_SCRIPT = textwrap.dedent("""
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
     out = {}
     for strategy in sys.argv[1:]:
-        block = dict(lockstep_block=2) if strategy == "lockstep" else {}  # four blocks, one per device
+        block = {"lockstep": dict(lockstep_block=2), "fused": dict(block=2)}.get(strategy, {})  # four blocks
         for devices in (jax.devices(), jax.devices()[:1]):
             r = sj.sweep(p, [10.0, 25.0, 40.0, 55.0], sj.RoughRunway(), 2, seed=2, t_final=0.6, window=0.3,
                          strategy=strategy, devices=devices, progress=False, **block)
@@ -303,7 +307,7 @@ _SHARD_SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("strategy", ["lockstep", pytest.param("vmap", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("strategy", ["fused", "lockstep", pytest.param("vmap", marks=pytest.mark.slow)])
 def test_sharded_sweep_equals_unsharded(strategy):
     """Four CPU devices in a subprocess (XLA_FLAGS must be set before JAX starts)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS="--xla_force_host_platform_device_count=4")
