@@ -3,11 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import math
+import os
+import tempfile
 from pathlib import Path
 
-from ._errors import ArgumentError
+import numpy as np
 
-__all__ = ["add_model_options", "add_out_options", "load_model_and_params", "prepare_out"]
+from ._errors import ArgumentError, ParameterError
+
+__all__ = ["add_model_options", "add_out_options", "load_model_and_params", "prepare_out", "atomic_path",
+           "write_text", "dumps_json", "write_json", "finite_or_none", "check_memory"]
 
 
 # ----- shared options ----------------------------------------------------------------------
@@ -47,6 +55,7 @@ def load_model_and_params(args):
         params = preset(args.preset)
     if args.params:
         params = model.Params.from_toml(args.params, base=params)
+        _refuse_batches(params, args.params)
     params = params.replace(**model.Params.parse_overrides(args.set))
     if args.load_rule:
         if not hasattr(params, "with_load_rule"):
@@ -55,14 +64,130 @@ def load_model_and_params(args):
     return model, params
 
 
-def prepare_out(out: str, names: list[str], force: bool) -> Path:
-    """Creates DIR and refuses to overwrite any of `names` in it unless `force`."""
+def _refuse_batches(params, source: str) -> None:
+    """The command line runs one parameter set: an array value in a file is refused up front.
+
+    (Batches of parameter sets stay a library feature: `Parameters.from_dict` and `replace`
+    take arrays.)
+    """
+    for key in params.keys():
+        value = np.asarray(getattr(params, key))
+        if value.ndim:
+            raise ParameterError(key, value.tolist(), "a single number (SI units)",
+                                 f"in {source}: the command line runs one parameter set; batches of sets "
+                                 "are a library feature (Parameters.from_dict with arrays)")
+
+
+def prepare_out(out: str | None, names: list[str], force: bool, option: str = "--out") -> Path:
+    """Creates DIR, checks that it is writable, and refuses to overwrite `names` in it unless `force`.
+
+    Called after every other option has been checked and before anything is computed, so that a
+    bad output directory fails at once instead of after a solve.
+    """
+    if out is None or not str(out).strip():
+        raise ArgumentError(option, out, "a directory path (not empty; use '.' for the current directory)")
     path = Path(out)
     if path.exists() and not path.is_dir():
-        raise ArgumentError("--out", out, "a directory (this path is a file)")
-    path.mkdir(parents=True, exist_ok=True)
+        raise ArgumentError(option, out, "a directory (this path is a file)")
     existing = [n for n in names if (path / n).exists()]
     if existing and not force:
-        raise ArgumentError("--out", out, "a directory without earlier results, or add --force",
+        raise ArgumentError(option, out, "a directory without earlier results, or add --force",
                             f"would overwrite {', '.join(existing)}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ArgumentError(option, out, "a directory that can be created",
+                            f"{type(exc).__name__}: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".shimmy-jax-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ArgumentError(option, out, "a writable directory",
+                            f"{type(exc).__name__}: {exc.strerror or exc}") from None
     return path
+
+
+# ----- atomic files ------------------------------------------------------------------------
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yields a temporary path next to `path` (same suffix); renames it onto `path` on success.
+
+    A reader never sees a half-written file, and an interruption leaves the old file (or
+    none) in place: the temporary is removed.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".part{path.suffix}")
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text(path, text: str) -> Path:
+    """Writes `text` (UTF-8) to `path` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+# ----- strict JSON -------------------------------------------------------------------------
+def finite_or_none(obj):
+    """`obj` with every NaN or infinite float turned into None (NumPy values into Python ones)."""
+    if isinstance(obj, dict):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return finite_or_none(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj
+
+
+def dumps_json(obj, **kw) -> str:
+    """Strict JSON (RFC 8259): NaN and infinities become null, never `NaN` or `Infinity`.
+
+    Every JSON the command line prints or writes goes through here; where a value is null
+    the object's status or message says why (a failed solve, no crossing, ...).
+    """
+    return json.dumps(finite_or_none(obj), allow_nan=False, **kw)
+
+
+def write_json(path, obj) -> Path:
+    """Writes `obj` as indented strict JSON to `path`, atomically."""
+    return write_text(path, dumps_json(obj, indent=1) + "\n")
+
+
+# ----- resource estimates ------------------------------------------------------------------
+def memory_limit_bytes() -> int:
+    """Half of this machine's physical memory (8 GiB where it cannot be read)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+def check_memory(option: str, value, need_bytes: float, what: str) -> None:
+    """Refuses a request whose estimated memory exceeds `memory_limit_bytes()`, before any work."""
+    limit = memory_limit_bytes()
+    if need_bytes > limit:
+        raise ArgumentError(option, value, f"a request needing at most {limit / 2**30:.3g} GiB "
+                            "(half of this machine's memory)",
+                            f"estimated {need_bytes / 2**30:.3g} GiB for {what}")
