@@ -15,7 +15,7 @@ import numpy as np
 from ._errors import ArgumentError, ParameterError
 
 __all__ = ["add_model_options", "add_out_options", "load_model_and_params", "prepare_out", "atomic_path",
-           "write_text", "dumps_json", "write_json", "finite_or_none", "check_memory"]
+           "write_text", "dumps_json", "write_json", "finite_or_none", "check_memory", "translate_errors"]
 
 
 # ----- shared options ----------------------------------------------------------------------
@@ -106,6 +106,25 @@ def prepare_out(out: str | None, names: list[str], force: bool, option: str = "-
         raise ArgumentError(option, out, "a writable directory",
                             f"{type(exc).__name__}: {exc.strerror or exc}") from None
     return path
+
+
+@contextlib.contextmanager
+def translate_errors(flags: dict[str, str], speed_flag: str | None = None):
+    """Re-raises a library `ArgumentError` naming a library argument with the command-line flag.
+
+    `flags` maps argument names to flags; with `speed_flag` (a km/h option), a refused speed
+    `V` is reported as that flag with the value in km/h.
+    """
+    try:
+        yield
+    except ArgumentError as exc:
+        if exc.key in flags:
+            raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
+        if speed_flag and exc.key == "V":
+            value = exc.value * 3.6 if isinstance(exc.value, (int, float)) else exc.value
+            raise ArgumentError(speed_flag, value, exc.accepted.replace("(unit m/s)", "(given in km/h, checked in m/s)"),
+                                exc.reason) from None
+        raise
 
 
 # ----- atomic files ------------------------------------------------------------------------

@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 import numpy as np
 
-from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
-from ._errors import ShimmyError
+from ._cli_common import (
+    add_model_options,
+    add_out_options,
+    atomic_path,
+    dumps_json,
+    load_model_and_params,
+    prepare_out,
+    write_json,
+)
+from ._errors import ArgumentError, ShimmyError
 
 __all__ = ["register"]
 
@@ -21,8 +28,10 @@ def _cmd_cycles(args) -> int:
 
     model, params = load_model_and_params(args)
     v_min, v_max = check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
+    if args.max_points < 3:  # continue_cycles' own limit, checked before the Hopf search
+        raise ArgumentError("--max-points", args.max_points, "an integer >= 3")
     files = ["bifurcation.png", "cycles.csv", "cycles.json"]
-    out = prepare_out(args.out, files, args.force) if args.out else None
+    out = prepare_out(args.out, files, args.force) if args.out is not None else None
     report = critical_speeds(model, params, v_min, v_max).report()
     hopf = [(c["speed_mps"], 1.0 / c["frequency_hz"]) for c in report.crossings if c["frequency_hz"] > 0]
     branches, notes = [], []
@@ -41,15 +50,16 @@ def _cmd_cycles(args) -> int:
     if out is not None:
         fig = plot_bifurcation(branches, hopf, v_min, v_max, report.unstable_intervals_mps,
                                title=f"{model.name}: limit cycles and straight running")
-        save_figure(fig, out / "bifurcation.png")
-        with (out / "cycles.csv").open("w", encoding="utf-8") as fh:
+        with atomic_path(out / "bifurcation.png") as tmp:
+            save_figure(fig, tmp)
+        with atomic_path(out / "cycles.csv") as tmp, tmp.open("w", encoding="utf-8") as fh:
             fh.write("branch,speed [m/s],amplitude [rad],period [s],stable\n")
             for i, b in enumerate(branches):
                 for v, a, t, s in zip(b.values, b.amplitude_rad, b.period_s, b.stable):
                     fh.write(f"{i},{v!r},{a!r},{t!r},{int(s)}\n")
-        (out / "cycles.json").write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+        write_json(out / "cycles.json", result)
     if args.json:
-        print(json.dumps(result))
+        print(dumps_json(result))
     else:
         print(f"Hopf speeds: {', '.join(f'{h[0]:.6g} m/s' for h in hopf) or 'none in range'}")
         for line in notes:
@@ -59,8 +69,10 @@ def _cmd_cycles(args) -> int:
                   "branch to follow")
         if out is not None:
             print(f"wrote {out}/")
-    if any(n.startswith("no cycle branch") for n in notes):
-        print("shimmy-jax cycles: some branches could not be started (see above)", file=sys.stderr)
+    n_failed = sum(n.startswith("no cycle branch") for n in notes)
+    if n_failed:
+        print(f"shimmy-jax cycles: {n_failed} of {len(report.unstable_intervals_mps)} branches could not be "
+              "started (see above)", file=sys.stderr)
         return 1
     return 0
 

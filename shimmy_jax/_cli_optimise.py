@@ -7,7 +7,17 @@ import sys
 
 import numpy as np
 
-from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
+from ._cli_common import (
+    add_model_options,
+    add_out_options,
+    atomic_path,
+    dumps_json,
+    load_model_and_params,
+    prepare_out,
+    translate_errors,
+    write_json,
+    write_text,
+)
 from ._errors import ArgumentError
 
 __all__ = ["register"]
@@ -25,7 +35,7 @@ def _cmd_sensitivity(args) -> int:
     settings = AmplitudeSettings(t_final=args.t_final, window=args.window,
                                  measure="smooth" if args.measure == "cycle" else args.measure)
     files = ["sensitivity.png", "sensitivity.json"]
-    out = prepare_out(args.out, files, args.force) if args.out else None
+    out = prepare_out(args.out, files, args.force) if args.out is not None else None
     if args.measure == "cycle":
         amp, d_amp, run_s, compile_s = _cycle_sensitivity(model, params, speed)
         what = "limit-cycle amplitude (largest |psi| on the periodic orbit)"
@@ -55,12 +65,13 @@ def _cmd_sensitivity(args) -> int:
         from ._plot_optimise import plot_sensitivity
         from ._plotting import save_figure
 
-        save_figure(plot_sensitivity(keys, amp_norm, crit_norm, crit, speed, amp), out / "sensitivity.png")
+        with atomic_path(out / "sensitivity.png") as tmp:
+            save_figure(plot_sensitivity(keys, amp_norm, crit_norm, crit, speed, amp), tmp)
         meta = dict(result, speed_mps=speed, measure=args.measure, t_final_s=settings.t_final,
                     window_s=settings.window, mode=mode)
-        (out / "sensitivity.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
+        write_json(out / "sensitivity.json", meta)
     if args.json:
-        print(json.dumps(result))
+        print(dumps_json(result))
         return 0
     inside = report.unstable_intervals_mps and any(lo <= speed <= hi for lo, hi in report.unstable_intervals_mps)
     where = ("inside an unstable band: a growing or saturated shimmy" if inside
@@ -113,10 +124,17 @@ def _parse_free(text: str) -> tuple[str, ...]:
     return tuple(s.strip() for s in text.split(",") if s.strip())
 
 
+_TUNE_FLAGS = {"C_psi bounds": "--c-min/--c-max", "C_psi lower bound": "--c-min", "C_psi upper bound": "--c-max",
+               "K_psi bounds": "--k-min/--k-max", "K_psi lower bound": "--k-min", "K_psi upper bound": "--k-max",
+               "v_min": "--v-min", "v_max": "--v-max", "fz_range": "--fz-min/--fz-max", "fz_min": "--fz-min",
+               "fz_max": "--fz-max", "margin": "--margin", "free": "--free", "iterations": "--iterations",
+               "k_bounds": "--k-min/--k-max"}
+
+
 def _cmd_tune(args) -> int:
     import jax.numpy as jnp
 
-    from ._optimise import _abscissa_grid, tune_damper
+    from ._optimise import _abscissa_grid, check_tune_args, tune_damper
 
     model, params = load_model_and_params(args)
     if (args.fz_min is None) != (args.fz_max is None):
@@ -124,10 +142,16 @@ def _cmd_tune(args) -> int:
     fz = None if args.fz_min is None else (args.fz_min, args.fz_max)
     free = _parse_free(args.free)
     k_bounds = None if args.k_min is None and args.k_max is None else (args.k_min, args.k_max)
+    if k_bounds is not None and "K_psi" not in free:
+        raise ArgumentError("--k-min/--k-max", k_bounds, "only with --free C_psi,K_psi (K_psi is fixed otherwise)")
+    with translate_errors(_TUNE_FLAGS):
+        check_tune_args(model, params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
+                        c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations)
     files = ["tuning.png", "tuning_log.csv", "tuning.json", "tuned_params.toml"]
-    out = prepare_out(args.out, files, args.force) if args.out else None
-    r = tune_damper(model, params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
-                    c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations)
+    out = prepare_out(args.out, files, args.force) if args.out is not None else None
+    with translate_errors(_TUNE_FLAGS):
+        r = tune_damper(model, params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
+                        c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations)
     if out is not None:
         from ._plot_optimise import plot_tuning
         from ._plotting import save_figure
@@ -136,8 +160,9 @@ def _cmd_tune(args) -> int:
         speeds = np.linspace(args.v_min, args.v_max, 300)
         before = np.asarray(_abscissa_grid(model, params, jnp.asarray(speeds), jnp.asarray(loads)))
         after = np.asarray(_abscissa_grid(model, r.params, jnp.asarray(speeds), jnp.asarray(loads)))
-        save_figure(plot_tuning(r, speeds, before, after, loads), out / "tuning.png")
-        with (out / "tuning_log.csv").open("w", encoding="utf-8") as fh:
+        with atomic_path(out / "tuning.png") as tmp:
+            save_figure(plot_tuning(r, speeds, before, after, loads), tmp)
+        with atomic_path(out / "tuning_log.csv") as tmp, tmp.open("w", encoding="utf-8") as fh:
             fh.write("iteration,objective [-],soft max real part [1/s],C_psi [N m s/rad],K_psi [N m/rad],skipped\n")
             for e in r.log:
                 fh.write(f"{e['iteration']},{e['objective']!r},{e['soft_max_real_part']!r},{e['C_psi']!r},"
@@ -145,10 +170,10 @@ def _cmd_tune(args) -> int:
         meta = json.loads(r.to_json())
         meta.update(message=r.message, worst_speed_mps=r.worst_speed_mps, worst_load_n=r.worst_load_n,
                     margin=r.margin, bisection=[list(b) for b in r.bisection])
-        (out / "tuning.json").write_text(json.dumps(meta, indent=1) + "\n", encoding="utf-8")
-        r.params.write_toml(out / "tuned_params.toml")
+        write_json(out / "tuning.json", meta)
+        write_text(out / "tuned_params.toml", r.params.to_toml())
     if args.json:
-        print(r.to_json())
+        print(dumps_json(json.loads(r.to_json())))
     else:
         print(r.summary())
         if out is not None:
@@ -164,20 +189,23 @@ def _cmd_calibrate(args) -> int:
     from importlib import resources
 
     from ._calibrate import calibrate, load_targets
+    from ._stability import check_speed_range
 
     model, params = load_model_and_params(args)
     targets = args.targets or str(resources.files("shimmy_jax").joinpath("presets", "paper_targets.toml"))
     cases, free = load_targets(targets, model)
+    if args.max_steps < 1:
+        raise ArgumentError("--max-steps", args.max_steps, "an integer >= 1 (least-squares steps per restart)")
+    check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
     files = ["calibration.json", "calibrated_params.toml"]
-    out = prepare_out(args.out, files, args.force) if args.out else None
+    out = prepare_out(args.out, files, args.force) if args.out is not None else None
     r = calibrate(model, params, cases, free, fit_amplitudes=not args.no_amplitudes, v_min=args.v_min,
                   v_max=args.v_max, max_steps=args.max_steps)
     if out is not None:
-        (out / "calibration.json").write_text(json.dumps(json.loads(r.to_json()), indent=1) + "\n",
-                                              encoding="utf-8")
-        r.params.write_toml(out / "calibrated_params.toml")
+        write_json(out / "calibration.json", json.loads(r.to_json()))
+        write_text(out / "calibrated_params.toml", r.params.to_toml())
     if args.json:
-        print(r.to_json())
+        print(dumps_json(json.loads(r.to_json())))
     else:
         print(f"calibration of {', '.join(free)} against {targets}:")
         print(r.table())

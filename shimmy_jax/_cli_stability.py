@@ -9,14 +9,16 @@ import sys
 
 import numpy as np
 
-from ._cli_common import add_model_options, load_model_and_params, prepare_out
+from ._cli_common import add_model_options, atomic_path, dumps_json, load_model_and_params, prepare_out, write_json, write_text
 from ._errors import ArgumentError
 from ._params import parse_number
 
 __all__ = ["register"]
 
 _RULE_HELP = ("When an axis is M_s the load follows it, F_z = M_s g (g = 9.81 m/s^2), as in the paper's "
-              "Fig. 4, unless the other axis is F_z or --fixed-load is given.")
+              "Fig. 4, unless the other axis is F_z")
+_RULE_HELP_MAP = _RULE_HELP + " or --fixed-load is given."
+_RULE_HELP += "."
 
 
 def _speed_range(args) -> tuple[float, float]:
@@ -63,21 +65,40 @@ def _cmd_stability(args) -> int:
     model, params = load_model_and_params(args)
     v_min, v_max = _speed_range(args)
     n_grid = _int_arg("--n-grid", args.n_grid, 3, 100_000)
+    # Every option first: nothing is computed or written before all of them pass.
+    if args.out is None:
+        for opt, value, default in (("--map-y", args.map_y, None), ("--map-n", args.map_n, 80)):
+            if value != default:
+                raise ArgumentError(opt, value, f"only with --out DIR ({opt} sets the stability map written there)")
+    n_map = _int_arg("--map-n", args.map_n, 2, 1000)
+    y = args.map_y or _default_map_axis(params)
+    if y != "speed":
+        params.check_key(y)
+    y_lo, y_hi = _axis_range(params, y, None, None, (v_min, v_max), "map-y") if args.out is not None else (0, 0)
     out = None
     if args.out is not None:
         files = ["stability.json", "root_locus.png", "stability_map.png", "params.toml"]
         out = prepare_out(args.out, files, args.force)
     result = st.critical_speeds(model, params, v_min, v_max, n_grid=n_grid)
     report = result.report()
-    sens = st.critical_speed_sensitivities(model, params, report.critical_speeds_mps) if args.sensitivities else []
+    sens = []
+    if args.sensitivities and report.critical_speeds_mps:
+        sens = st.critical_speed_sensitivities(model, params, report.critical_speeds_mps)
+    elif args.sensitivities:
+        print(f"shimmy-jax stability: no critical speed in {v_min:g}-{v_max:g} m/s, so no sensitivities "
+              "(the list is empty)", file=sys.stderr)
     if not report.converged:
         print("shimmy-jax stability: warning: a bisection or an equilibrium solve did not meet its tolerance",
               file=sys.stderr)
     if report.truncated:
         print("shimmy-jax stability: warning: more crossings than could be kept; the list is incomplete",
               file=sys.stderr)
+    sens_json = [{"speed_mps": c["speed_mps"], "dV_dp": d} for c, d in zip(report.crossings, sens)]
     if args.json:
-        print(report.to_json())
+        obj = json.loads(report.to_json())
+        if args.sensitivities:
+            obj["sensitivities"] = sens_json
+        print(dumps_json(obj))
     else:
         print(report.table())
         for c, s in zip(report.crossings, sens):
@@ -93,20 +114,19 @@ def _cmd_stability(args) -> int:
         obj = json.loads(report.to_json())
         obj.update({"model": model.name, "variant": getattr(model, "variant", ""), "v_min_mps": v_min,
                     "v_max_mps": v_max, "n_grid": n_grid, "verdict": report.verdict()})
-        if sens:
-            obj["sensitivities"] = [{"speed_mps": c["speed_mps"], "dV_dp": s} for c, s in zip(report.crossings, sens)]
-        (out / "stability.json").write_text(json.dumps(obj, indent=2) + "\n", encoding="utf-8")
+        if args.sensitivities:
+            obj["sensitivities"] = sens_json
+        write_json(out / "stability.json", obj)
         locus = st.root_locus(model, params, np.linspace(v_min, v_max, 300))
         title = f"{model.name}: {report.verdict()}"
-        save_figure(plot_root_locus(locus, report, title=title), out / "root_locus.png")
-        y = args.map_y or _default_map_axis(params)
-        y_lo, y_hi = _axis_range(params, y, None, None, (v_min, v_max), "map-y")
-        n = _int_arg("--map-n", args.map_n, 2, 1000)
-        xs, ys = np.linspace(v_min, v_max, n), np.linspace(y_lo, y_hi, n)
+        with atomic_path(out / "root_locus.png") as tmp:
+            save_figure(plot_root_locus(locus, report, title=title), tmp)
+        xs, ys = np.linspace(v_min, v_max, n_map), np.linspace(y_lo, y_hi, n_map)
         smap = st.stability_map(model, params, "speed", xs, y, ys)
         hopf = st.hopf_curve(model, params, y, ys, v_min, v_max, load_rule=smap.load_rule, n_grid=n_grid)
-        save_figure(plot_stability_map(smap, hopf, title=f"{model.name}: speed x {y}"), out / "stability_map.png")
-        params.write_toml(out / "params.toml")
+        with atomic_path(out / "stability_map.png") as tmp:
+            save_figure(plot_stability_map(smap, hopf, title=f"{model.name}: speed x {y}"), tmp)
+        write_text(out / "params.toml", params.to_toml())
         if not args.json:
             print(f"wrote {out}/")
     return 0
@@ -141,7 +161,7 @@ def _cmd_stability_map(args) -> int:
     hopf = None
     if args.x == "speed":
         hopf = st.hopf_curve(model, params, args.y, ys, x_lo, x_hi, load_rule=smap.load_rule)
-    with (out / "stability_map.csv").open("w", newline="", encoding="utf-8") as fh:
+    with atomic_path(out / "stability_map.csv") as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow([f"{args.x} [{smap.units[0]}]", f"{args.y} [{smap.units[1]}]", "max_real_part [1/s]",
                     "least_damped_mode"])
@@ -150,8 +170,9 @@ def _cmd_stability_map(args) -> int:
                 w.writerow([repr(float(xv)), repr(float(yv)), repr(float(smap.max_real_part[j, i])),
                             smap.mode_names[int(smap.least_damped_mode[j, i])]])
     title = f"{model.name}: {args.x} x {args.y}" + (" (F_z = M_s g)" if smap.load_rule else "")
-    save_figure(plot_stability_map(smap, hopf, title=title), out / "stability_map.png")
-    params.write_toml(out / "params.toml")
+    with atomic_path(out / "stability_map.png") as tmp:
+        save_figure(plot_stability_map(smap, hopf, title=title), tmp)
+    write_text(out / "params.toml", params.to_toml())
     unstable = float(np.mean(smap.max_real_part > 0))
     summary = {
         "model": model.name, "variant": getattr(model, "variant", ""), "x": args.x, "y": args.y,
@@ -164,7 +185,7 @@ def _cmd_stability_map(args) -> int:
         summary["hopf_curve"] = [
             {args.y: float(yv), "critical_speeds_mps": hopf.report(j).critical_speeds_mps} for j, yv in enumerate(ys)
         ]
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    write_json(out / "summary.json", summary)
     print(f"stability map {args.x} x {args.y} ({nx} x {ny}): unstable on {unstable:.1%} of the grid, "
           f"largest real part {summary['max_real_part']:.6g} 1/s, run {smap.run_s:.3g} s "
           f"(compile {smap.compile_s:.3g} s); wrote {out}/")
@@ -206,7 +227,7 @@ def register(sub) -> None:
         "stability-map", help="stability map over two axes (speed or any parameter)",
         description="The largest real part of the eigenvalues of the linearisation about straight running over "
         "an --nx x --ny grid of two quantities, computed as one batched call: speed (m/s) or any parameter key "
-        "(F_z, M_s, K_psi, C_psi, I_p, n, ...; SI units). " + _RULE_HELP + " Writes stability_map.png (filled "
+        "(F_z, M_s, K_psi, C_psi, I_p, n, ...; SI units). " + _RULE_HELP_MAP + " Writes stability_map.png (filled "
         "contour with the zero line; with --x speed also the Hopf curve found by root finding), "
         "stability_map.csv, summary.json and params.toml. Axis ranges default to --v-min..--v-max for speed "
         "and 0.5x..2x the parameter's value otherwise.",

@@ -179,11 +179,54 @@ class TuneResult:
 
 
 def _check_bounds(name, lo, hi, unit):
-    lo = float(check_arg(f"--{name.lower().replace('_', '')}-min", lo, "positive", unit))
-    hi = float(check_arg(f"--{name.lower().replace('_', '')}-max", hi, "positive", unit))
+    """Checks (lower, upper) bounds of parameter `name`; errors name `"<name> lower bound"` etc."""
+    lo = float(check_arg(f"{name} lower bound", lo, "positive", unit))
+    hi = float(check_arg(f"{name} upper bound", hi, "positive", unit))
     if not lo < hi:
         raise ArgumentError(f"{name} bounds", (lo, hi), f"lower < upper ({unit})")
     return lo, hi
+
+
+def check_tune_args(model, params, v_min, v_max, *, fz_range=None, margin=0.0, free=("C_psi",),
+                    c_bounds=(0.1, 2000.0), k_bounds=None, n_speeds=60, n_loads=5, n_check=401, iterations=200):
+    """The eager checks of `tune_damper` (same arguments), without any computation.
+
+    Returns:
+        (v_min, v_max, margin, free, c_lo, c_hi, k_lo, k_hi, loads), checked.
+
+    Raises:
+        ArgumentError: naming the library argument (`v_min`, `C_psi bounds`, `k_bounds`, ...).
+    """
+    for k in ("C_psi", "K_psi", "F_z"):
+        if k not in params.keys():
+            raise ArgumentError("model", model.name, "a model with parameters C_psi, K_psi and F_z")
+    if params.batch_shape != ():
+        raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set")
+    v_min, v_max = check_speed_range(v_min, v_max, names=("v_min", "v_max"))
+    margin = float(check_arg("margin", margin, "nonnegative", "1/s"))
+    free = tuple(free)
+    if not free or free[0] != "C_psi" or any(f not in TUNABLE for f in free) or len(set(free)) != len(free):
+        raise ArgumentError("free", ",".join(free), "C_psi or C_psi,K_psi")
+    c_lo, c_hi = _check_bounds("C_psi", *c_bounds, "N m s/rad")
+    if "K_psi" in free:
+        if k_bounds is None:
+            raise ArgumentError("k_bounds", None, "bounds of K_psi (N m/rad) when K_psi is free")
+        k_lo, k_hi = _check_bounds("K_psi", *k_bounds, "N m/rad")
+    else:
+        k_lo = k_hi = float(params.K_psi)
+    if fz_range is None:
+        loads = np.array([float(params.F_z)])
+    else:
+        fz_lo = float(check_arg("fz_min", fz_range[0], "nonnegative", "N"))
+        fz_hi = float(check_arg("fz_max", fz_range[1], "nonnegative", "N"))
+        if not fz_lo <= fz_hi:
+            raise ArgumentError("fz_max", fz_hi, f"a load >= fz_min = {fz_lo:.6g} N")
+        loads = np.linspace(fz_lo, fz_hi, max(1, int(n_loads)) if fz_hi > fz_lo else 1)
+    for name, value, lo in (("n_speeds", n_speeds, 3), ("n_check", n_check, 3), ("iterations", iterations, 0)):
+        if int(value) != value or value < lo:
+            raise ArgumentError(name, value, f"an integer >= {lo}")
+
+    return v_min, v_max, margin, free, c_lo, c_hi, k_lo, k_hi, loads
 
 
 def tune_damper(
@@ -231,34 +274,9 @@ def tune_damper(
     Raises:
         ArgumentError: for bad ranges, bounds or free parameters.
     """
-    for k in ("C_psi", "K_psi", "F_z"):
-        if k not in params.keys():
-            raise ArgumentError("model", model.name, "a model with parameters C_psi, K_psi and F_z")
-    if params.batch_shape != ():
-        raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set")
-    v_min, v_max = check_speed_range(v_min, v_max, names=("--v-min", "--v-max"))
-    margin = float(check_arg("--margin", margin, "nonnegative", "1/s"))
-    free = tuple(free)
-    if not free or free[0] != "C_psi" or any(f not in TUNABLE for f in free) or len(set(free)) != len(free):
-        raise ArgumentError("--free", ",".join(free), "C_psi or C_psi,K_psi")
-    c_lo, c_hi = _check_bounds("C_psi", *c_bounds, "N m s/rad")
-    if "K_psi" in free:
-        if k_bounds is None:
-            raise ArgumentError("--k-min/--k-max", None, "bounds of K_psi (N m/rad) when K_psi is free")
-        k_lo, k_hi = _check_bounds("K_psi", *k_bounds, "N m/rad")
-    else:
-        k_lo = k_hi = float(params.K_psi)
-    if fz_range is None:
-        loads = np.array([float(params.F_z)])
-    else:
-        fz_lo = float(check_arg("--fz-min", fz_range[0], "nonnegative", "N"))
-        fz_hi = float(check_arg("--fz-max", fz_range[1], "nonnegative", "N"))
-        if not fz_lo <= fz_hi:
-            raise ArgumentError("--fz-max", fz_hi, f"a load >= --fz-min = {fz_lo:.6g} N")
-        loads = np.linspace(fz_lo, fz_hi, max(1, int(n_loads)) if fz_hi > fz_lo else 1)
-    for name, value, lo in (("n_speeds", n_speeds, 3), ("n_check", n_check, 3), ("iterations", iterations, 0)):
-        if int(value) != value or value < lo:
-            raise ArgumentError(name, value, f"an integer >= {lo}")
+    v_min, v_max, margin, free, c_lo, c_hi, k_lo, k_hi, loads = check_tune_args(
+        model, params, v_min, v_max, fz_range=fz_range, margin=margin, free=free, c_bounds=c_bounds,
+        k_bounds=k_bounds, n_speeds=n_speeds, n_loads=n_loads, n_check=n_check, iterations=iterations)
 
     def check(c, k):
         p = params.replace(C_psi=c, K_psi=k)

@@ -5,6 +5,11 @@ batched sweeps and gradients build on); `simulate` is the user entry point: it
 checks its arguments eagerly, calls the compiled core, and returns a
 `SimulationResult` with NumPy arrays, or raises `SolverFailure` when the solve
 did not reach its final time.
+
+`simulate` integrates in segments of at most `SEGMENT_STEPS` solver steps, each
+continuing the previous one exactly (solver, controller and proposed step carried
+over), so that a long run returns to Python often enough to be interrupted
+(SIGINT, SIGTERM) while giving the same result as one solve.
 """
 
 from __future__ import annotations
@@ -39,11 +44,26 @@ __all__ = [
     "check_speed",
     "check_tolerances",
     "default_max_steps",
+    "check_simulate_args",
+    "SEGMENT_STEPS",
+    "MAX_SAVE_BYTES",
+    "MAX_STEPS_ESTIMATE",
 ]
 
 DEFAULT_RTOL = 1e-8
 DEFAULT_ATOL = 1e-10
 DEFAULT_PSI0 = 1e-3
+
+SEGMENT_STEPS = 20_000
+"""Solver steps per segment of `simulate`: on the order of 0.1 s of CPU time for the five-DOF
+gear, so an interrupt is acted on within a fraction of a second even on a loaded machine."""
+
+MAX_STEPS_ESTIMATE = 1_000_000_000
+"""Largest step limit `simulate` accepts (explicit or estimated from t_final): about an hour
+or more of CPU time; a longer request is refused up front instead of running for days."""
+
+MAX_SAVE_BYTES = 4 * 2**30
+"""Largest estimated memory of the saved time series of `simulate` (all copies), bytes."""
 
 STATUS_NAMES = ("ok", "max_steps", "dt_min", "diverged", "nonfinite", "solver_error")
 """Status codes of a solve, by index: 0 = ok, 1 = step limit reached, 2 = step size
@@ -157,9 +177,10 @@ def solve(
     )
     ys = sol.ys[0]
     t_end = sol.ts[1][-1]
-    # Diffrax fills saves past an early stop with inf; mark them as missing.
-    ys = jnp.where((ts <= t_end)[:, None], ys, jnp.nan)
-    status = _status_code(sol.result, ys)
+    # Diffrax fills saves past an early stop with inf; mark them as missing (a save at
+    # t_end itself is a fill too when not a single step was accepted).
+    status = _status_code(sol.result, jnp.where((ts <= t_end)[:, None], ys, 0.0))
+    ys = jnp.where((ts <= t_end)[:, None] & ~jnp.all(jnp.isinf(ys), axis=-1, keepdims=True), ys, jnp.nan)
     stats = sol.stats
     return SolveOutput(
         ys=ys,
@@ -172,6 +193,101 @@ def solve(
 
 
 _solve_jit = eqx.filter_jit(solve)
+
+
+class _ResumablePID(diffrax.AbstractAdaptiveStepSizeController):
+    """A PID controller whose state also carries the proposed next step end.
+
+    Diffrax's own state does not hold the next step, so a solve continued from a saved
+    controller state would restart its step size; with the proposal carried (and passed
+    back as `dt0`) a continued solve takes exactly the steps one long solve takes.
+    """
+
+    inner: diffrax.PIDController
+    rtol: float
+    atol: float
+    norm: object
+
+    def wrap(self, direction):
+        return type(self)(self.inner.wrap(direction), self.rtol, self.atol, self.norm)
+
+    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
+        tnext, state = self.inner.init(terms, t0, t1, y0, dt0, args, func, error_order)
+        return tnext, (state, jnp.asarray(tnext, jnp.float64))
+
+    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
+        keep, next_t0, next_t1, jump, state, result = self.inner.adapt_step_size(
+            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state[0])
+        return keep, next_t0, next_t1, jump, (state, jnp.asarray(next_t1, jnp.float64)), result
+
+
+def _segment(model, params, V, runway, y0, ts, t1, carry, *, rtol, atol, max_steps: int):
+    """One segment of `simulate`: from `ts[0]`-or-later state `y0` towards `t1`, at most `max_steps` steps.
+
+    `carry` is None for the first segment, else (t0, solver_state, controller_state, made_jump)
+    of the previous one. Saves on `ts` (those past the stop are inf) and returns the new carry.
+    """
+    pid = diffrax.PIDController(rtol=rtol, atol=atol)
+    controller = _ResumablePID(pid, pid.rtol, pid.atol, pid.norm)
+    if carry is None:
+        t0, extra = ts[0], dict(dt0=None)
+    else:
+        t0, solver_state, controller_state, made_jump = carry
+        extra = dict(dt0=controller_state[1] - t0, solver_state=solver_state,
+                     controller_state=controller_state, made_jump=made_jump)
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(model.vector_field), diffrax.Dopri5(), t0=t0, t1=t1, y0=y0,
+        args=(params, V, runway),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)],
+                              solver_state=True, controller_state=True, made_jump=True),
+        stepsize_controller=controller, max_steps=max_steps,
+        event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)), throw=False, **extra,
+    )
+    t_end = sol.ts[1][-1]
+    new_carry = (t_end, sol.solver_state, sol.controller_state, sol.made_jump)
+    stats = sol.stats
+    return (sol.ys[0], sol.ys[1][-1], t_end, _status_code(sol.result, jnp.zeros(1)), new_carry,
+            stats["num_steps"], stats["num_accepted_steps"], stats["num_rejected_steps"])
+
+
+_segment_jit = eqx.filter_jit(_segment)
+
+
+def _solve_segmented(model, params, V, runway, y_init, grid, rtol, atol, max_steps, segment_steps):
+    """Runs `_segment` until the final time, a failure or `max_steps`; returns a `SolveOutput` (NumPy)
+    and the compile time. Python regains control after every segment (interrupts are honoured)."""
+    n = grid.size
+    t1 = float(grid[-1])
+    ys = np.full((n, model.n_states), np.nan)
+    y = jnp.asarray(y_init, jnp.float64)
+    carry, done_saves, t_end = None, 0, float(grid[0])
+    steps = accepted = rejected = 0
+    status, compile_s = 0, 0.0
+    kw = dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
+    while True:
+        seg = int(min(segment_steps, max_steps - steps))
+        # The grid points not yet saved, padded with t1 so the shape (and the executable) never changes.
+        ts = np.concatenate([grid[done_saves:], np.full(done_saves, t1)])
+        args = (model, params, jnp.asarray(V), runway, y, jnp.asarray(ts), jnp.asarray(t1), carry)
+        compiled, c = compiled_for(_segment_jit, *args, **kw, max_steps=seg)
+        compile_s += c
+        out = jax.block_until_ready(compiled(*args, **kw, max_steps=seg))
+        saved, y, t_end_j, code, carry, n_s, n_a, n_r = out
+        t_end = float(t_end_j)
+        steps, accepted, rejected = steps + int(n_s), accepted + int(n_a), rejected + int(n_r)
+        saved = np.asarray(saved)
+        k = int(np.searchsorted(grid, t_end, side="right"))  # grid points reached so far
+        ys[done_saves:k] = saved[: k - done_saves]
+        done_saves = k
+        status = int(code)
+        if status == 1 and steps < max_steps and t_end < t1:
+            continue  # the segment's step budget, not the run's: go on
+        break
+    ys[np.all(np.isinf(ys), axis=1)] = np.nan  # a save diffrax never reached (no step was accepted)
+    if status == 0 and not np.all(np.isfinite(ys)):
+        status = 4
+    return SolveOutput(ys=ys, t_end=t_end, status=status, num_steps=steps, num_accepted=accepted,
+                       num_rejected=rejected), compile_s
 @dataclasses.dataclass(frozen=True)
 class SimulationResult:
     """The outcome of one run, as NumPy arrays.
@@ -243,7 +359,9 @@ class SimulationResult:
         """Largest |value| of `name` over the last `window` seconds (all of the run if None)."""
         x = self[name]
         mask = np.ones_like(self.ts, dtype=bool) if window is None else self.ts >= self.ts[-1] - window
-        return float(np.nanmax(np.abs(x[mask])))
+        x = np.abs(x[mask])
+        x = x[np.isfinite(x)]
+        return float(np.max(x)) if x.size else float("nan")  # NaN: no finite sample (a failed solve)
 
     def to_csv(self, path: str | Path) -> Path:
         """Writes the time series: a header row `name [unit]`, then one row per save time."""
@@ -263,9 +381,13 @@ class SimulationResult:
             f"{self.model}{'/' + self.variant if self.variant else ''}: V = {self.speed_mps:.4g} m/s "
             f"({self.speed_mps * 3.6:.4g} km/h), t = {self.ts[0]:.4g}..{self.ts[-1]:.4g} s, "
             f"status {self.status}, {self.num_steps} steps ({self.num_rejected} rejected), "
-            f"max|psi| = {self.peak('psi'):.4g} rad, final-second max|psi| = {self.peak('psi', 1.0):.4g} rad, "
+            f"max|psi| = {_fmt_peak(self.peak('psi'))}, final-second max|psi| = {_fmt_peak(self.peak('psi', 1.0))}, "
             f"compile {self.compile_s:.3g} s, run {self.run_s:.3g} s"
         )
+
+
+def _fmt_peak(x: float) -> str:
+    return f"{x:.4g} rad" if math.isfinite(x) else "n/a (no finite sample)"
 
 
 def check_speed(V, name: str = "V") -> np.ndarray:
@@ -289,26 +411,94 @@ def check_tolerances(rtol, atol) -> None:
         raise ArgumentError("atol", atol, "a finite number > 0")
 
 
+def _check_save_size(name: str, value, n: float, bytes_per_sample: int | None) -> None:
+    if bytes_per_sample is not None and n * bytes_per_sample > MAX_SAVE_BYTES:
+        raise ArgumentError(name, value, f"a save grid needing at most {MAX_SAVE_BYTES / 2**30:.3g} GiB",
+                            f"estimated {n * bytes_per_sample / 2**30:.3g} GiB for {n:.4g} saved samples")
+
+
 def save_grid(t_final: float, dt_save: float | None = None, n_save: int | None = None,
-              ts=None) -> np.ndarray:
-    """The save times: `ts` itself, or 0..t_final with step `dt_save` or `n_save` points."""
+              ts=None, bytes_per_sample: int | None = None) -> np.ndarray:
+    """The save times: `ts` itself, or 0..t_final with step `dt_save` or `n_save` points.
+
+    With `bytes_per_sample`, a grid whose estimated memory exceeds `MAX_SAVE_BYTES` is refused
+    before it is built (naming `dt_save`, `n_save` or `ts`).
+    """
     if ts is not None:
         arr = np.asarray(ts, dtype=np.float64)
         if arr.ndim != 1 or arr.size < 2 or not np.all(np.isfinite(arr)) or np.any(np.diff(arr) <= 0):
             raise ArgumentError("ts", ts, "a 1-D array of at least 2 finite, strictly increasing times (s)")
         if arr[0] < 0:
             raise ArgumentError("ts", float(arr[0]), "times >= 0 s")
+        _check_save_size("ts", f"{arr.size} times", arr.size, bytes_per_sample)
         return arr
     t_final = float(check_arg("t_final", t_final, "positive", "s"))
     if n_save is not None:
         if int(n_save) != n_save or n_save < 2:
             raise ArgumentError("n_save", n_save, "an integer >= 2")
+        _check_save_size("n_save", n_save, n_save, bytes_per_sample)
         return np.linspace(0.0, t_final, int(n_save))
     dt = 5e-4 if dt_save is None else float(check_arg("dt_save", dt_save, "positive", "s"))
     if dt > t_final:
         raise ArgumentError("dt_save", dt, f"a step <= t_final = {t_final} s")
+    _check_save_size("dt_save", dt, t_final / dt + 1, bytes_per_sample)
     n = int(round(t_final / dt)) + 1
     return np.linspace(0.0, t_final, n)
+
+
+def _check_step_estimate(max_steps: int, t_final: float) -> None:
+    if max_steps > MAX_STEPS_ESTIMATE:
+        raise ArgumentError("t_final", t_final, f"a run whose step limit is at most {MAX_STEPS_ESTIMATE:.0e} "
+                            "solver steps (hours of CPU time)", f"estimated step limit {max_steps:.3g} "
+                            "(about 20000 steps per simulated second)")
+
+
+def check_simulate_args(params=None, V=100 / 3.6, *, model=None, runway=None, t_final=5.0, dt_save=None,
+                        n_save=None, ts=None, psi0=DEFAULT_PSI0, y0=None, rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL,
+                        max_steps=None):
+    """Every eager check of `simulate` (same arguments), without solving.
+
+    Includes the up-front estimates: a save grid over `MAX_SAVE_BYTES` or a step limit over
+    `MAX_STEPS_ESTIMATE` is refused here, before anything is compiled or written.
+
+    Returns:
+        (model, params, runway, V, save grid, initial state, max_steps), checked.
+
+    Raises:
+        ArgumentError, ParameterError: naming the argument, the value and the accepted range.
+    """
+    model = NLG5() if model is None else model
+    params = model.Params.defaults() if params is None else params
+    if not isinstance(params, model.Params):
+        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    if params.batch_shape != ():
+        raise ArgumentError("params", f"batch shape {params.batch_shape}",
+                            "a single parameter set (use sweep() for batches)")
+    model.check_params(params)
+    runway = FlatRunway() if runway is None else runway
+    V = float(model.check_speed(V))  # V >= 0, or V > 0 for models that divide by V
+    check_tolerances(rtol, atol)
+    if ts is None and max_steps is None:  # the step estimate first: it is what a huge t_final hits
+        duration = float(check_arg("t_final", t_final, "positive", "s"))
+        _check_step_estimate(default_max_steps(duration, rtol), duration)
+    # Saved states, derived outputs and times, each held about three times (device, host, file rows).
+    grid = save_grid(t_final, dt_save, n_save, ts, bytes_per_sample=3 * 8 * (model.n_states + 2))
+    if y0 is None:
+        psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+        y_init = model.initial_state(params, V, psi0)
+    else:
+        y_init = np.asarray(y0, dtype=np.float64)
+        if y_init.shape != (model.n_states,) or not np.all(np.isfinite(y_init)):
+            raise ArgumentError("y0", y0, f"{model.n_states} finite numbers ({', '.join(model.state_names)})")
+    if max_steps is None:
+        max_steps = default_max_steps(grid[-1] - grid[0], rtol)
+        _check_step_estimate(max_steps, float(grid[-1]))
+    elif isinstance(max_steps, bool) or int(max_steps) != max_steps or max_steps < 1:
+        raise ArgumentError("max_steps", max_steps, "an integer >= 1")
+    elif max_steps > MAX_STEPS_ESTIMATE:
+        raise ArgumentError("max_steps", max_steps, f"an integer from 1 to {MAX_STEPS_ESTIMATE:.0e}")
+
+    return model, params, runway, V, grid, y_init, int(max_steps)
 
 
 def simulate(
@@ -354,36 +544,13 @@ def simulate(
         ArgumentError: for a bad speed, time grid, tolerance or initial state.
         SolverFailure: for a failed solve when `throw` is True.
     """
-    model = NLG5() if model is None else model
-    params = model.Params.defaults() if params is None else params
-    if not isinstance(params, model.Params):
-        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
-    if params.batch_shape != ():
-        raise ArgumentError("params", f"batch shape {params.batch_shape}",
-                            "a single parameter set (use sweep() for batches)")
-    model.check_params(params)
-    runway = FlatRunway() if runway is None else runway
-    V = float(model.check_speed(V))  # V >= 0, or V > 0 for models that divide by V
-    check_tolerances(rtol, atol)
-    grid = save_grid(t_final, dt_save, n_save, ts)
-    if y0 is None:
-        psi0 = float(check_arg("psi0", psi0, "real", "rad"))
-        y_init = model.initial_state(params, V, psi0)
-    else:
-        y_init = np.asarray(y0, dtype=np.float64)
-        if y_init.shape != (model.n_states,) or not np.all(np.isfinite(y_init)):
-            raise ArgumentError("y0", y0, f"{model.n_states} finite numbers ({', '.join(model.state_names)})")
-    if max_steps is None:
-        max_steps = default_max_steps(grid[-1] - grid[0], rtol)
-    elif int(max_steps) != max_steps or max_steps < 1:
-        raise ArgumentError("max_steps", max_steps, "an integer >= 1")
-
-    call_args = (model, params, jnp.asarray(V), runway, jnp.asarray(y_init), jnp.asarray(grid))
-    kw = dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol), max_steps=int(max_steps))
-    compiled, compile_s = compiled_for(_solve_jit, *call_args, **kw)
+    model, params, runway, V, grid, y_init, max_steps = check_simulate_args(
+        params, V, model=model, runway=runway, t_final=t_final, dt_save=dt_save, n_save=n_save, ts=ts,
+        psi0=psi0, y0=y0, rtol=rtol, atol=atol, max_steps=max_steps)
     t1 = time.perf_counter()
-    out = jax.block_until_ready(compiled(*call_args, **kw))
-    t2 = time.perf_counter()
+    out, compile_s = _solve_segmented(model, params, V, runway, y_init, grid, rtol, atol, int(max_steps),
+                                      SEGMENT_STEPS)
+    t2 = time.perf_counter() - compile_s
 
     status = STATUS_NAMES[int(out.status)]
     ys = np.asarray(out.ys)

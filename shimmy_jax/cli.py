@@ -8,33 +8,50 @@ in SI as listed by `shimmy-jax params`.
 from __future__ import annotations
 
 import argparse
-import json
+import signal
 import sys
 
 from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_stability, _cli_sweep
-from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
+from ._cli_common import (
+    add_model_options,
+    add_out_options,
+    atomic_path,
+    load_model_and_params,
+    prepare_out,
+    translate_errors,
+    write_json,
+    write_text,
+)
 from ._errors import ShimmyError
 
 __all__ = ["main", "build_parser"]
 
 
 # ----- simulate ---------------------------------------------------------------------------
+_SIMULATE_FLAGS = {"t_final": "--t-final", "dt_save": "--dt-save", "psi0": "--psi0", "rtol": "--rtol",
+                   "atol": "--atol", "max_steps": "--max-steps"}
+
+
 def _cmd_simulate(args) -> int:
     from ._params import parse_number
     from ._plotting import plot_time_response, save_figure
-    from ._simulate import simulate
+    from ._simulate import check_simulate_args, simulate
 
     model, params = load_model_and_params(args)
     speed_kmh = parse_number("--speed-kmh", str(args.speed_kmh), "nonnegative", "km/h")
+    kw = dict(model=model, t_final=args.t_final, dt_save=args.dt_save, psi0=args.psi0, rtol=args.rtol,
+              atol=args.atol, max_steps=args.max_steps)
+    with translate_errors(_SIMULATE_FLAGS, speed_flag="--speed-kmh"):
+        check_simulate_args(params, speed_kmh / 3.6, **kw)  # every option, before any file or solve
     files = ["timeseries.csv", "time_response.png", "params.toml", "summary.json"]
     out = prepare_out(args.out, files, args.force)
-    result = simulate(
-        params, speed_kmh / 3.6, model=model, t_final=args.t_final, dt_save=args.dt_save,
-        psi0=args.psi0, rtol=args.rtol, atol=args.atol, max_steps=args.max_steps, throw=False,
-    )
-    result.to_csv(out / "timeseries.csv")
-    save_figure(plot_time_response(result), out / "time_response.png")
-    params.write_toml(out / "params.toml")
+    with translate_errors(_SIMULATE_FLAGS, speed_flag="--speed-kmh"):
+        result = simulate(params, speed_kmh / 3.6, throw=False, **kw)
+    with atomic_path(out / "timeseries.csv") as tmp:
+        result.to_csv(tmp)
+    with atomic_path(out / "time_response.png") as tmp:
+        save_figure(plot_time_response(result), tmp)
+    write_text(out / "params.toml", params.to_toml())
     summary = {
         "model": result.model, "variant": result.variant, "speed_mps": result.speed_mps,
         "t_final_s": float(result.ts[-1]), "status": result.status, "message": result.message,
@@ -43,10 +60,14 @@ def _cmd_simulate(args) -> int:
         "final_second_max_abs_psi_rad": result.peak("psi", 1.0),
         "timing": {"compile_s": result.compile_s, "run_s": result.run_s},
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    if not result.ok:
+        summary["note"] = (f"the solve stopped at t = {result.t_end:.6g} s (status {result.status}); "
+                           "samples after it are empty (NaN in timeseries.csv, null here)")
+    write_json(out / "summary.json", summary)
     print(result.summary() + f"; wrote {out}/")
     if not result.ok:
-        print(f"shimmy-jax: the solve failed at t = {result.t_end:.6g} s: {result.message}", file=sys.stderr)
+        print(f"shimmy-jax simulate: the solve failed (status {result.status}) at t = {result.t_end:.6g} s: "
+              f"{result.message}", file=sys.stderr)
         return 1
     return 0
 
@@ -110,14 +131,36 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(BaseException):
+    """Raised by the SIGTERM handler of `main`, so that a terminated command ends like an interrupted one."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Runs one command. Exit status: 0 ok, 1 a computation failed, 2 a refused input,
+    130 interrupted (SIGINT), 143 terminated (SIGTERM); each ends with one line on stderr."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    try:
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread: leave SIGTERM alone
+        previous = None
     try:
         return int(args.func(args) or 0)
     except ShimmyError as exc:
         print(f"shimmy-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"shimmy-jax {args.command}: interrupted", file=sys.stderr)
+        print(f"shimmy-jax {args.command}: interrupted (SIGINT); files already written are complete, "
+              "the one in progress was not written", file=sys.stderr)
         return 130
+    except Terminated:
+        print(f"shimmy-jax {args.command}: terminated (SIGTERM); files already written are complete, "
+              "the one in progress was not written", file=sys.stderr)
+        return 143
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)

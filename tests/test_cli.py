@@ -29,7 +29,7 @@ def test_simulate_writes_files(tmp_path, capsys):
     (["--set", "K_psy=1"], "did you mean 'K_psi'"),
     (["--set", "M_s=-1"], "M_s = -1.0"),
     (["--speed-kmh", "-5"], "--speed-kmh"),
-    (["--t-final", "0"], "t_final"),
+    (["--t-final", "0"], "--t-final"),
     (["--params", "/nonexistent.toml"], "readable"),
 ])
 def test_simulate_errors_are_one_line(tmp_path, capsys, argv, match):

@@ -44,3 +44,73 @@ def test_array_in_parameter_file_refused_up_front(tmp_path_factory, capsys, comm
     rc = main(argv)
     _one_line_error(rc, capsys.readouterr().err, key, "batch.toml", "single number")
     assert not out.exists()
+
+
+def _strict_loads(text):
+    def refuse(name):
+        raise ValueError(f"non-standard JSON constant {name}")
+    return json.loads(text, parse_constant=refuse)
+
+
+# ----- B: output directories that cannot be written --------------------------------------------------
+@settings(max_examples=12, **SETTINGS)
+@given(command=st.sampled_from(WITH_OUT), how=st.sampled_from(["under-file", "empty", "file"]))
+def test_unwritable_out_refused_before_any_work(tmp_path_factory, capsys, command, how):
+    d = tmp_path_factory.mktemp("o")
+    (d / "plain").write_text("x")
+    out = {"under-file": str(d / "plain" / "sub"), "empty": "", "file": str(d / "plain")}[how]
+    rc = main([command, "--out", out])
+    _one_line_error(rc, capsys.readouterr().err, "--out")
+    assert sorted(p.name for p in d.iterdir()) == ["plain"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+def test_read_only_out_refused(tmp_path, capsys):
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(stat.S_IRUSR | stat.S_IXUSR)
+    try:
+        rc = main(["simulate", "--t-final", "0.01", "--out", str(ro / "x")])
+        _one_line_error(rc, capsys.readouterr().err, "--out", "created")
+        rc = main(["simulate", "--t-final", "0.01", "--out", str(ro)])
+        _one_line_error(rc, capsys.readouterr().err, "--out", "writable")
+    finally:
+        ro.chmod(stat.S_IRWXU)
+
+
+# ----- B: absurd sizes are refused with the estimate, before any work ----------------------------------
+@settings(max_examples=20, **SETTINGS)
+@given(option=st.sampled_from(["--t-final", "--dt-save"]), exponent=st.integers(8, 14))
+def test_simulate_absurd_sizes_refused_with_estimate(tmp_path_factory, capsys, option, exponent):
+    """t_final 1e8..1e14 s (over 1e9 steps) or dt_save 1e-8..1e-14 s (over 4 GiB of samples)."""
+    out = tmp_path_factory.mktemp("s") / "out"
+    value = f"1e{exponent}" if option == "--t-final" else f"1e-{exponent}"
+    rc = main(["simulate", option, value, "--out", str(out)])
+    _one_line_error(rc, capsys.readouterr().err, option, "estimated")
+    assert not out.exists()
+
+
+# ----- D: a failed solve writes strict JSON and says why ----------------------------------------------
+def test_simulate_failed_solve_strict_json(tmp_path, capsys):
+    out = tmp_path / "f"
+    rc = main(["simulate", "--max-steps", "1", "--t-final", "0.1", "--out", str(out)])
+    cap = capsys.readouterr()
+    assert rc == 1 and "status max_steps" in cap.err and "inf" not in cap.out
+    summary = _strict_loads((out / "summary.json").read_text())
+    assert summary["status"] == "max_steps" and summary["max_abs_psi_rad"] is None and "stopped" in summary["note"]
+    assert "inf" not in (out / "timeseries.csv").read_text()
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+@settings(max_examples=200, **SETTINGS)
+@given(obj=st.recursive(st.one_of(st.floats(), st.integers(), st.none(), st.text(max_size=3)),
+                        lambda c: st.one_of(st.lists(c, max_size=3), st.dictionaries(st.text(max_size=3), c,
+                                                                                     max_size=3)), max_leaves=10))
+def test_dumps_json_is_strict(obj):
+    from shimmy_jax._cli_common import dumps_json
+
+    back = _strict_loads(dumps_json(obj))
+    flat = json.dumps(back)
+    assert "NaN" not in flat and "Infinity" not in flat
+    if isinstance(obj, float):
+        assert back == (obj if math.isfinite(obj) else None)

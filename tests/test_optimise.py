@@ -116,15 +116,17 @@ def test_check_agrees_with_numpy(standard):
 
 
 @pytest.mark.parametrize("kw, key", [
-    (dict(margin=-1.0), "--margin"),
-    (dict(free=("K_psi",)), "--free"),
-    (dict(free=("C_psi", "K_psi")), "--k-min/--k-max"),
+    (dict(margin=-1.0), "margin"),
+    (dict(free=("K_psi",)), "free"),
+    (dict(free=("C_psi", "K_psi")), "k_bounds"),
     (dict(c_bounds=(10.0, 5.0)), "C_psi bounds"),
-    (dict(fz_range=(9000.0, 8000.0)), "--fz-max"),
+    (dict(c_bounds=(0.0, 5.0)), "C_psi lower bound"),
+    (dict(fz_range=(9000.0, 8000.0)), "fz_max"),
 ])
 def test_bad_arguments_name_the_argument(standard, kw, key):
-    with pytest.raises(sj.ArgumentError, match=key.replace("-", r"\-")):
+    with pytest.raises(sj.ArgumentError, match=key) as info:
         tune_damper(sj.NLG5(), standard, 1.0, 80.0, **kw)
+    assert info.value.key == key and "--" not in info.value.key  # library errors name library arguments
 
 
 def test_cli_tune_damper_json_and_files(tmp_path, capsys, tuned):
