@@ -72,6 +72,43 @@ def _runway(args):
                        n_harmonics=args.n_harmonics)
 
 
+DT_SAMPLE = 5e-4
+"""The sweep's sample spacing in the amplitude window, s (the library default of `dt_sample`)."""
+
+
+def _check_window(t_final: float, window: float) -> None:
+    """--window against --t-final and the sample spacing, named as options (before any solve)."""
+    from ._metrics import window_grid
+
+    try:
+        window_grid(t_final, window, DT_SAMPLE)
+    except ArgumentError as exc:
+        if exc.key == "dt_sample":
+            raise ArgumentError("--window", window, f"a window >= {2 * DT_SAMPLE:g} s (two samples of "
+                                f"{DT_SAMPLE:g} s) and <= --t-final = {t_final:g} s") from None
+        raise ArgumentError({"t_final": "--t-final", "window": "--window"}.get(exc.key, exc.key), exc.value,
+                            exc.accepted.replace("t_final", "--t-final"), exc.reason) from None
+
+
+def _check_sizes(args, realisations: int) -> None:
+    """Up-front memory estimates of the speeds x realisations results and of a rough runway."""
+    from ._cli_common import check_memory
+
+    lanes = float(args.n_v) * realisations
+    # Per run: amplitudes, status, times, steps in memory and in the chunk files, and a CSV row (~200 B).
+    check_memory("--n-v" if args.n_v >= realisations else "--realisations",
+                 args.n_v if args.n_v >= realisations else realisations, lanes * 400.0,
+                 f"{lanes:.4g} runs ({args.n_v} speeds x {realisations} realisations)")
+    if args.runway == "rough":
+        chunk = args.chunk_size or 256
+        # Every realisation's harmonics (3 arrays), and per lane of a chunk the terms of one evaluation (x4).
+        need = 8.0 * args.n_harmonics * (3 * realisations + 4 * min(chunk, lanes))
+        big = "--n-harmonics" if args.n_harmonics >= realisations else "--realisations"
+        check_memory(big, args.n_harmonics if big == "--n-harmonics" else realisations, need,
+                     f"a rough runway of {args.n_harmonics} harmonics x {realisations} realisations "
+                     f"(chunks of {min(chunk, int(lanes))} runs)")
+
+
 def _cmd_sweep(args) -> int:
     import numpy as np
 
@@ -85,12 +122,20 @@ def _cmd_sweep(args) -> int:
     v_max = parse_number("--v-max", args.v_max, "nonnegative", "m/s")
     if v_max < v_min:
         raise ArgumentError("--v-max", v_max, f"a speed >= --v-min = {v_min} m/s")
-    if args.n_v < 1 or (args.n_v > 1 and v_max == v_min):
-        raise ArgumentError("--n-v", args.n_v, "an integer >= 1 (1 when --v-min equals --v-max)")
-    runway = _runway(args)
+    model.check_speed(v_min, "--v-min")  # the model's own speed range (somieski, thota7: V > 0)
+    model.check_speed(v_max, "--v-max")
+    if args.n_v < 1 or (args.n_v > 1 and v_max == v_min) or (args.n_v == 1 and v_max != v_min):
+        raise ArgumentError("--n-v", args.n_v, "an integer >= 2 (1 when --v-min equals --v-max)")
+    if args.realisations is not None and args.realisations < 1:
+        raise ArgumentError("--realisations", args.realisations, "an integer >= 1")
+    if args.n_harmonics < 1:
+        raise ArgumentError("--n-harmonics", args.n_harmonics, "an integer >= 1")
     realisations = args.realisations if args.realisations is not None else (16 if args.runway == "rough" else 1)
+    _check_sizes(args, realisations)
+    runway = _runway(args)
     t_final = parse_number("--t-final", args.t_final, "positive", "s")
     window = parse_number("--window", args.window, "positive", "s")
+    _check_window(t_final, window)
     psi0 = parse_number("--psi0", args.psi0, "real", "rad")
     rtol = parse_number("--rtol", args.rtol, "positive")
     atol = parse_number("--atol", args.atol, "positive")
