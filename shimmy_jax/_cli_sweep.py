@@ -3,11 +3,10 @@
 from __future__ import annotations
 
 import csv
-import json
 import shutil
 import sys
 
-from ._cli_common import add_model_options, add_out_options, load_model_and_params, prepare_out
+from ._cli_common import add_model_options, add_out_options, dumps_json, load_model_and_params, prepare_out, write_json
 from ._errors import ArgumentError
 from ._params import parse_number
 
@@ -170,17 +169,25 @@ def _cmd_sweep(args) -> int:
     full = dict(data, smooth_amplitude_rad=_none_nan(result.smooth_amplitude_rad.tolist()),
                 settings=result.settings,
                 failures=[{"index": list(i), "status": s, "t_end_s": t} for i, s, t in result.failures()])
-    (out / "sweep.json").write_text(json.dumps(full, indent=1) + "\n", encoding="utf-8")
+    write_json(out / "sweep.json", full)
     save_figure(plot_amplitude_vs_speed(result), out / "amplitude_vs_speed.png")
     params.write_toml(out / "params.toml")
     if args.json:
-        sys.stdout.write(json.dumps(data) + "\n")
+        sys.stdout.write(dumps_json(data) + "\n")
     else:
         print(result.summary() + f"; wrote {out}/")
-    n_fail = len(result.failures())
-    if n_fail:
-        print(f"shimmy-jax sweep: {n_fail} of {result.status.size} runs failed (status per run in "
+    failures = result.failures()
+    if failures:
+        counts = {}
+        for _, status, _ in failures:
+            counts[status] = counts.get(status, 0) + 1
+        by_status = ", ".join(f"{n} {s}" for s, n in sorted(counts.items()))
+        every = len(failures) == result.status.size
+        print(f"shimmy-jax sweep: {'error: every run failed' if every else 'warning: some runs failed'}: "
+              f"{len(failures)} of {result.status.size} ({by_status}; status per run in "
               f"{out / 'amplitudes.csv'})", file=sys.stderr)
+        if every:
+            return 1
     return 0
 
 
