@@ -114,3 +114,66 @@ def test_dumps_json_is_strict(obj):
     assert "NaN" not in flat and "Infinity" not in flat
     if isinstance(obj, float):
         assert back == (obj if math.isfinite(obj) else None)
+
+
+# ----- sweep: options checked before any solve; exit status when every run failed ---------------------
+@settings(max_examples=20, **SETTINGS)
+@given(case=st.sampled_from([
+    (["--n-v", "1"], "--n-v"),
+    (["--model", "somieski", "--v-min", "0"], "--v-min"),
+    (["--window", "1e-4"], "--window"),
+    (["--window", "5", "--t-final", "3"], "--window"),
+    (["--n-v", "100000000000"], "estimated"),
+    (["--runway", "rough", "--realisations", "100000000"], "--realisations"),
+    (["--runway", "rough", "--n-harmonics", "100000000"], "--n-harmonics"),
+]))
+def test_sweep_options_refused_before_any_solve(tmp_path_factory, capsys, case):
+    argv, needle = case
+    out = tmp_path_factory.mktemp("w") / "out"
+    rc = main(["sweep", "--out", str(out), "--no-progress"] + argv)
+    _one_line_error(rc, capsys.readouterr().err, needle)
+    assert not out.exists()
+
+
+def test_sweep_every_run_failed_exits_1(tmp_path, capsys):
+    out = tmp_path / "dead"
+    rc = main(["sweep", "--n-v", "2", "--v-min", "60", "--v-max", "80", "--t-final", "1", "--window", "0.5",
+               "--set", "K_psi=1", "--set", "C_psi=0", "--set", "c1=-3e6", "--out", str(out), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 1 and "every run failed" in err and "2 diverged" in err
+    _strict_loads((out / "sweep.json").read_text())
+
+
+# ----- C: stability checks every option first; sensitivities of a stable gear are an empty list --------
+@settings(max_examples=6, **SETTINGS)
+@given(extra=st.sampled_from([["--map-n", "0"], ["--map-n", "5000"], ["--map-y", "K_psy"]]))
+def test_stability_map_options_checked_before_writing(tmp_path_factory, capsys, extra):
+    out = tmp_path_factory.mktemp("m") / "out"
+    rc = main(["stability", "--out", str(out)] + extra)
+    _one_line_error(rc, capsys.readouterr().err, extra[0] if extra[0] != "--map-y" else "K_psy")
+    assert not out.exists()
+
+
+def test_stability_map_options_without_out_refused(capsys):
+    for extra in (["--map-y", "K_psi"], ["--map-n", "10"]):
+        _one_line_error(main(["stability"] + extra), capsys.readouterr().err, extra[0], "--out")
+
+
+def test_stability_sensitivities_of_stable_gear(capsys):
+    rc = main(["stability", "--sensitivities", "--json", "--v-min", "1", "--v-max", "5"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    obj = _strict_loads(cap.out)
+    assert obj["critical_speeds_mps"] == [] and obj["sensitivities"] == [] and "no critical speed" in cap.err
+
+
+def test_tune_damper_bounds_name_the_flags(capsys):
+    _one_line_error(main(["tune-damper", "--c-min", "0"]), capsys.readouterr().err, "--c-min")
+    _one_line_error(main(["tune-damper", "--c-min", "10", "--c-max", "5"]), capsys.readouterr().err, "--c-min/--c-max")
+    _one_line_error(main(["tune-damper", "--k-min", "1", "--k-max", "2"]), capsys.readouterr().err, "--free")
+
+
+def test_calibrate_and_cycles_options_checked_first(capsys):
+    _one_line_error(main(["calibrate", "--max-steps", "0"]), capsys.readouterr().err, "--max-steps")
+    _one_line_error(main(["calibrate", "--v-min", "0"]), capsys.readouterr().err, "--v-min")
+    _one_line_error(main(["cycles", "--max-points", "0"]), capsys.readouterr().err, "--max-points")
