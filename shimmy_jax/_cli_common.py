@@ -22,8 +22,8 @@ __all__ = ["add_model_options", "add_out_options", "load_model_and_params", "pre
 def add_model_options(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("model and parameters")
     g.add_argument("--model", default="nlg5", help="gear model (default: nlg5, the paper's five-DOF gear)")
-    g.add_argument("--variant", default="reference", choices=("reference", "printed"),
-                   help="nlg5 equations: the spec's reference form (default) or the paper's print")
+    g.add_argument("--variant", default=None, choices=("reference", "printed"),
+                   help="nlg5 only: the spec's reference form (default) or the paper's printed equations")
     g.add_argument("--preset", metavar="NAME", default=None,
                    help="start from a shipped parameter preset instead of the defaults (paper-calibrated)")
     g.add_argument("--params", metavar="FILE", help="TOML parameter file (SI units); unset keys keep their defaults")
@@ -44,7 +44,9 @@ def load_model_and_params(args):
     """The model and parameter set named by the shared options."""
     from .models import get_model
 
-    options = {"variant": args.variant} if args.model == "nlg5" else {}
+    if args.variant is not None and args.model != "nlg5":
+        raise ArgumentError("--variant", args.variant, "only with --model nlg5 (the other models have no variants)")
+    options = {"variant": args.variant or "reference"} if args.model == "nlg5" else {}
     model = get_model(args.model, **options)
     params = model.Params.defaults()
     if getattr(args, "preset", None):
@@ -122,7 +124,7 @@ def translate_errors(flags: dict[str, str], speed_flag: str | None = None):
             raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
         if speed_flag and exc.key == "V":
             value = exc.value * 3.6 if isinstance(exc.value, (int, float)) else exc.value
-            raise ArgumentError(speed_flag, value, exc.accepted.replace("(unit m/s)", "(given in km/h, checked in m/s)"),
+            raise ArgumentError(speed_flag, value, exc.accepted.replace("(unit m/s)", "(m/s; the option is in km/h = 3.6 x m/s)"),
                                 exc.reason) from None
         raise
 

@@ -41,18 +41,36 @@ class ParamInfo(NamedTuple):
     Attributes:
         default: built-in default value (SI).
         unit: SI unit, as text.
-        kind: accepted range: "positive" (> 0), "nonnegative" (>= 0), "real"
+        kind: accepted sign or interval: "positive" (> 0), "nonnegative" (>= 0), "real"
             (any finite value), or "open:LO:HI" (LO < value < HI).
         description: what the symbol means.
+        low, high: the physically meaningful range, low <= value <= high (None: no bound
+            beyond `kind`). Chosen to hold every real nose gear, light aircraft to airliner,
+            with orders of magnitude of margin; a value outside is a unit slip or a typo.
     """
 
     default: float
     unit: str
     kind: str
     description: str
+    low: float | None = None
+    high: float | None = None
 
 
-def _range_text(kind: str) -> str:
+def _range_text(kind: str, low: float | None = None, high: float | None = None) -> str:
+    if low is not None or high is not None:
+        if low is not None:
+            lower = f"{low:.6g} <= "
+        else:
+            lower = {"positive": "0 < ", "nonnegative": "0 <= "}.get(kind, "")
+        upper = "" if high is None else f" <= {high:.6g}"
+        extra = ""
+        if kind.startswith("open:"):
+            extra = " and " + _range_text(kind)[len("a finite number with "):]
+        elif low is None and high is not None and kind == "real":
+            lower = ""
+        base = {"positive": "a finite number > 0", "nonnegative": "a finite number >= 0"}.get(kind, "a finite number")
+        return f"{base} with {lower}value{upper}{extra}"
     cap = f"|value| <= {MAX_MAGNITUDE:.0e}"
     if kind == "positive":
         return f"a finite number > 0 with {cap}"
@@ -77,23 +95,25 @@ def _in_range(x: np.ndarray, kind: str) -> np.ndarray:
     return (x > float(lo)) & (x < float(hi))
 
 
-def check_arg(key: str, value: Any, kind: str, unit: str = "") -> np.ndarray:
+def check_arg(key: str, value: Any, kind: str, unit: str = "", low: float | None = None,
+              high: float | None = None) -> np.ndarray:
     """`check_value` for run arguments (speeds, times): raises `ArgumentError`."""
     try:
-        return check_value(key, value, kind, unit)
+        return check_value(key, value, kind, unit, low, high)
     except ParameterError as exc:
         raise ArgumentError(exc.key, exc.value, exc.accepted, exc.reason) from None
 
 
-def check_value(key: str, value: Any, kind: str, unit: str = "") -> np.ndarray:
-    """Converts `value` to a float64 array and checks it against `kind`.
+def check_value(key: str, value: Any, kind: str, unit: str = "", low: float | None = None,
+                high: float | None = None) -> np.ndarray:
+    """Converts `value` to a float64 array and checks it against `kind` and `low <= value <= high`.
 
     Scalars and arrays (a batch of values) are accepted; every element must pass.
 
     Raises:
         ParameterError: naming the key, the offending value and the accepted range.
     """
-    accepted = _range_text(kind) + (f" (unit {unit})" if unit else "")
+    accepted = _range_text(kind, low, high) + (f" (unit {unit})" if unit else "")
     if isinstance(value, (bool, np.bool_)) or isinstance(value, (str, bytes)):
         raise ParameterError(key, value, accepted, "not a number")
     try:
@@ -116,16 +136,25 @@ def check_value(key: str, value: Any, kind: str, unit: str = "") -> np.ndarray:
     if not ok.all():
         bad = arr[~ok].flat[0] if arr.ndim else float(arr)
         raise ParameterError(key, float(bad), accepted, "out of range")
+    ok = np.ones_like(arr, dtype=bool)
+    if low is not None:
+        ok &= arr >= low
+    if high is not None:
+        ok &= arr <= high
+    if not ok.all():
+        bad = arr[~ok].flat[0] if arr.ndim else float(arr)
+        raise ParameterError(key, float(bad), accepted, "outside the physically meaningful range")
     return arr
 
 
-def parse_number(key: str, text: str, kind: str = "real", unit: str = "") -> float:
+def parse_number(key: str, text: str, kind: str = "real", unit: str = "", low: float | None = None,
+                 high: float | None = None) -> float:
     """Parses the text of a command-line value as a float and checks it."""
     try:
         value = float(text)
     except ValueError:
-        raise ParameterError(key, text, _range_text(kind), "not a number") from None
-    return float(check_value(key, value, kind, unit))
+        raise ParameterError(key, text, _range_text(kind, low, high), "not a number") from None
+    return float(check_value(key, value, kind, unit, low, high))
 
 
 class Parameters(eqx.Module):
@@ -181,7 +210,7 @@ class Parameters(eqx.Module):
         for key, value in mapping.items():
             cls.check_key(key)
             info = cls.INFO[key]
-            out[key] = check_value(key, value, info.kind, info.unit)
+            out[key] = check_value(key, value, info.kind, info.unit, info.low, info.high)
         return out
 
     @classmethod
@@ -302,7 +331,7 @@ class Parameters(eqx.Module):
             key = key.strip()
             cls.check_key(key)
             info = cls.INFO[key]
-            out[key] = parse_number(key, text.strip(), info.kind, info.unit)
+            out[key] = parse_number(key, text.strip(), info.kind, info.unit, info.low, info.high)
         return out
 
     def table(self) -> str:
@@ -311,5 +340,15 @@ class Parameters(eqx.Module):
         for k in self.keys():
             v = np.asarray(getattr(self, k))
             val = f"{float(v):.6g}" if v.ndim == 0 else f"batch{v.shape}"
-            rows.append(f"{k:>10} = {val:<14} {self.INFO[k].unit:<12} {self.INFO[k].description}")
+            info = self.INFO[k]
+            rng = f"[{_bound(info, 0)}, {_bound(info, 1)}]"
+            rows.append(f"{k:>10} = {val:<14} {info.unit:<12} {rng:<20} {info.description}")
         return "\n".join(rows)
+
+
+def _bound(info: ParamInfo, side: int) -> str:
+    """The accepted lower (side 0) or upper (1) bound of a parameter, as text."""
+    value = (info.low, info.high)[side]
+    if value is None and info.kind.startswith("open:"):
+        return f"{float(info.kind.split(':')[1 + side]):.4g} (open)"
+    return "-" if value is None else f"{value:g}"

@@ -205,13 +205,15 @@ def modes(model: GearModel, params: Parameters, V) -> Modes:
 
 # ----- argument checks ---------------------------------------------------------------------
 def check_speed_range(v_min, v_max, names=("v_min", "v_max")) -> tuple[float, float]:
-    """Checks a speed range: finite, 0 < v_min < v_max, in m/s.
+    """Checks a speed range: finite, 0 < v_min < v_max <= 300 m/s (`models.MAX_SPEED`), in m/s.
 
     V = 0 is excluded: the tire-lag equation lam' = -(V/sigma) lam + ... loses its
     decay there, so the linearisation has a zero eigenvalue at rest.
     """
-    lo = float(check_arg(names[0], v_min, "positive", "m/s"))
-    hi = float(check_arg(names[1], v_max, "positive", "m/s"))
+    from .models._base import MAX_SPEED
+
+    lo = float(check_arg(names[0], v_min, "positive", "m/s", None, MAX_SPEED))
+    hi = float(check_arg(names[1], v_max, "positive", "m/s", None, MAX_SPEED))
     if not lo < hi:
         raise ArgumentError(names[1], hi, f"a speed > {names[0]} = {lo:.6g} m/s")
     return lo, hi
@@ -695,7 +697,7 @@ def _axis_values(model, params, name, values, axis_arg):
         info = params.INFO[name]
         from ._params import check_value
 
-        arr = np.asarray(check_value(name, values, info.kind, info.unit), np.float64)
+        arr = np.asarray(check_value(name, values, info.kind, info.unit, info.low, info.high), np.float64)
     if arr.ndim != 1 or arr.size < 2:
         raise ArgumentError(axis_arg, values, f"a 1-D array of at least 2 values of {name}")
     return arr

@@ -77,7 +77,7 @@ def _cmd_params(args) -> int:
     if args.toml:
         sys.stdout.write(params.to_toml())
     else:
-        print(f"parameters of model '{model.name}' (SI units):")
+        print(f"parameters of model '{model.name}' (SI units; key = value, unit, accepted range, meaning):")
         print(params.table())
     return 0
 

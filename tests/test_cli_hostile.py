@@ -110,8 +110,7 @@ def test_dumps_json_is_strict(obj):
     from shimmy_jax._cli_common import dumps_json
 
     back = _strict_loads(dumps_json(obj))
-    flat = json.dumps(back)
-    assert "NaN" not in flat and "Infinity" not in flat
+    json.dumps(back, allow_nan=False)  # nothing non-finite survived
     if isinstance(obj, float):
         assert back == (obj if math.isfinite(obj) else None)
 
@@ -177,3 +176,57 @@ def test_calibrate_and_cycles_options_checked_first(capsys):
     _one_line_error(main(["calibrate", "--max-steps", "0"]), capsys.readouterr().err, "--max-steps")
     _one_line_error(main(["calibrate", "--v-min", "0"]), capsys.readouterr().err, "--v-min")
     _one_line_error(main(["cycles", "--max-points", "0"]), capsys.readouterr().err, "--max-points")
+
+
+# ----- E: physically meaningful ranges of every parameter and of the speed -----------------------------
+def _all_infos():
+    from shimmy_jax.models import get_model
+
+    for name in ("nlg5", "somieski", "thota7"):
+        model = get_model(name)
+        for key, info in model.Params.INFO.items():
+            yield model, key, info
+
+
+@settings(max_examples=200, **SETTINGS)
+@given(case=st.sampled_from(list(_all_infos())), data=st.data())
+def test_every_parameter_range_refused_outside_accepted_inside(case, data):
+    model, key, info = case
+    if info.kind.startswith("open:"):
+        return  # an open interval: covered by test_properties
+    assert info.low is not None and info.high is not None, key  # every range documented
+    assert info.low <= info.default <= info.high
+    assert info.low <= 0 or info.high / info.low >= 100  # orders of magnitude, not a tight band
+    outside = data.draw(st.one_of(st.floats(info.high * 1.001 if info.high > 0 else info.high + 1, 1e14),
+                                  st.floats(-1e14, info.low - abs(info.low) * 1e-3 - 1e-12)))
+    from shimmy_jax import ParameterError
+
+    with pytest.raises(ParameterError) as exc:
+        model.Params.defaults().replace(**{key: outside})
+    assert exc.value.key == key and f"{info.high:.6g}" in str(exc.value)
+    inside = data.draw(st.floats(info.low, info.high))
+    if info.kind == "positive" and inside <= 0:
+        return
+    model.Params.defaults().replace(**{key: inside})
+
+
+@settings(max_examples=30, **SETTINGS)
+@given(model=st.sampled_from(["nlg5", "somieski", "thota7"]), V=st.floats(300.0001, 1e14))
+def test_speed_range_of_every_model(model, V):
+    from shimmy_jax import ArgumentError
+    from shimmy_jax.models import get_model
+
+    with pytest.raises(ArgumentError, match="300"):
+        get_model(model).check_speed(V)
+    get_model(model).check_speed(299.0)
+
+
+def test_presets_inside_ranges():
+    import shimmy_jax as sj
+
+    sj.preset("paper-calibrated").validate()
+
+
+def test_variant_only_for_nlg5(capsys):
+    _one_line_error(main(["params", "--model", "somieski", "--variant", "printed"]), capsys.readouterr().err,
+                    "--variant")

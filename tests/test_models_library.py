@@ -359,7 +359,7 @@ def test_cli_simulate_with_model(tmp_path, capsys, name):
     capsys.readouterr()
     rc = main(["simulate", "--model", name, "--speed-kmh", "0", "--out", str(tmp_path / "v0")])
     err = capsys.readouterr().err
-    assert rc == 2 and "V = 0.0" in err and name in err and "Traceback" not in err
+    assert rc == 2 and "--speed-kmh = 0.0" in err and name in err and "Traceback" not in err
 
 
 def test_cli_params_toml_and_parameter_files(tmp_path, capsys):

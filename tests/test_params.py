@@ -71,8 +71,8 @@ def test_caster_angle_range():
 
 
 def test_nothing_clipped_and_overrides_kept():
-    p = NLG5Params.defaults().replace(K_psi=1e-9, C_psi=0.0, c1=5.0)
-    assert float(p.K_psi) == 1e-9 and float(p.C_psi) == 0.0 and float(p.c1) == 5.0
+    p = NLG5Params.defaults().replace(K_psi=1.0, C_psi=0.0, c1=5.0)  # K_psi at the bottom of its range
+    assert float(p.K_psi) == 1.0 and float(p.C_psi) == 0.0 and float(p.c1) == 5.0
 
 
 def test_speed_refused_when_negative_or_nan():

@@ -126,14 +126,15 @@ def test_cli_set_values(capsys, key, value):
 
 
 @settings(max_examples=25, **SETTINGS)
-@given(speed=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(0, 300)))
+@given(speed=st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.floats(0, 300),
+                       st.floats(1080.0001, 1e15)))
 def test_cli_speed_values(tmp_path_factory, capsys, speed):
     out = tmp_path_factory.mktemp("s")
     rc = main(["simulate", f"--speed-kmh={speed!r}", "--t-final", "0.05", "--dt-save", "0.01",
                "--out", str(out), "--force"])
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    if math.isfinite(speed) and 0 <= speed <= 1e15:
+    if math.isfinite(speed) and 0 <= speed / 3.6 <= 300.0:  # the models' speed range, 0..300 m/s
         assert rc in (0, 1)
     else:
         assert rc == 2 and "--speed-kmh" in err

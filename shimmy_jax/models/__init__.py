@@ -6,6 +6,7 @@ See docs/models.md.
 """
 
 from ._base import GearModel as GearModel
+from ._base import MAX_SPEED as MAX_SPEED
 from ._nlg5 import NLG5 as NLG5
 from ._nlg5 import NLG5Params as NLG5Params
 from ._somieski import Somieski as Somieski

@@ -20,7 +20,17 @@ from .._errors import ArgumentError
 from .._params import Parameters, check_arg
 from .._runway import Runway
 
-__all__ = ["GearModel"]
+__all__ = ["GearModel", "MAX_SPEED"]
+
+MAX_SPEED = 300.0
+"""Highest forward speed any model accepts, m/s (1080 km/h).
+
+Nose-gear shimmy happens on the ground: taxi, take-off and landing roll. The fastest
+ground speeds of aircraft on wheels are about 100 m/s (airliner and fighter take-off
+and landing, ~200 kt); 300 m/s leaves a factor of three of margin while refusing values
+that are unit slips (km/h given as m/s twice over) or typos, which used to come back as
+"critical speeds" of 1e11 m/s.
+"""
 
 
 class GearModel(eqx.Module):
@@ -36,7 +46,9 @@ class GearModel(eqx.Module):
             stopped and reported as diverged.
         speed_kind: the speeds the model accepts, as a `ParamInfo` kind:
             "nonnegative" (V >= 0, the default) or "positive" (V > 0, for models
-            whose equations divide by V). `check_speed` enforces it.
+            whose equations divide by V). `check_speed` enforces it, and the upper
+            bound `max_speed`.
+        max_speed: highest accepted speed, m/s (default `MAX_SPEED` = 300 m/s).
         mode_names: name of the vibration mode dominated by a state, by state
             name (e.g. {"psi": "torsion"}); a state not listed names its mode
             itself. Used by the stability analysis to label eigenvalues.
@@ -49,6 +61,7 @@ class GearModel(eqx.Module):
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2}
     speed_kind: ClassVar[str] = "nonnegative"
+    max_speed: ClassVar[float] = MAX_SPEED
     mode_names: ClassVar[dict[str, str]] = {}
 
     # ----- what a model must provide ---------------------------------------------------
@@ -80,7 +93,7 @@ class GearModel(eqx.Module):
 
     # ----- shared behaviour ---------------------------------------------------------------
     def check_speed(self, V, name: str = "V"):
-        """Checks forward speed(s) eagerly against `speed_kind`.
+        """Checks forward speed(s) eagerly: `speed_kind` and V <= `max_speed` (300 m/s, see `MAX_SPEED`).
 
         Args:
             V: forward speed, m/s (scalar or array; every element is checked).
@@ -93,7 +106,8 @@ class GearModel(eqx.Module):
             ArgumentError: naming the argument, the value, the accepted range and the model.
         """
         try:
-            return check_arg(name, V, self.speed_kind, "m/s")
+            low = 0.0 if self.speed_kind == "nonnegative" else None
+            return check_arg(name, V, self.speed_kind, "m/s", low, self.max_speed)
         except ArgumentError as exc:
             raise ArgumentError(exc.key, exc.value, f"{exc.accepted} for model '{self.name}'",
                                 exc.reason) from None

@@ -43,16 +43,16 @@ class SomieskiParams(Parameters):
 
     MODEL: ClassVar[str] = "somieski"
     INFO: ClassVar[dict[str, ParamInfo]] = {
-        "I_z": ParamInfo(1.0, "kg m^2", "positive", "moment of inertia about the strut axis"),
-        "c": ParamInfo(1e5, "N m/rad", "positive", "torsional stiffness of the strut"),
-        "k": ParamInfo(45.0, "N m s/rad", "nonnegative", "torsional damping of the strut"),
-        "kappa": ParamInfo(270.0, "N m^2/rad", "nonnegative", "tread-width moment coefficient (term kappa/V)"),
-        "e": ParamInfo(0.12, "m", "positive", "caster length"),
-        "a": ParamInfo(0.1, "m", "positive", "half contact-patch length"),
-        "sigma": ParamInfo(0.3, "m", "positive", "tire relaxation length"),
-        "D": ParamInfo(3.0, "-", "positive", "side-force coefficient (cornering slope 7 D F_z per rad)"),
-        "c_Ma": ParamInfo(-2.0, "m/rad", "real", "aligning-moment coefficient"),
-        "F_z": ParamInfo(10000.0, "N", "nonnegative", "vertical load (doc range 8000-20000)"),
+        "I_z": ParamInfo(1.0, "kg m^2", "positive", "moment of inertia about the strut axis", 0.0001, 100000.0),
+        "c": ParamInfo(1e5, "N m/rad", "positive", "torsional stiffness of the strut", 1.0, 1e+09),
+        "k": ParamInfo(45.0, "N m s/rad", "nonnegative", "torsional damping of the strut", 0.0, 1e+07),
+        "kappa": ParamInfo(270.0, "N m^2/rad", "nonnegative", "tread-width moment coefficient (term kappa/V)", 0.0, 1e+06),
+        "e": ParamInfo(0.12, "m", "positive", "caster length", 0.0001, 2.0),
+        "a": ParamInfo(0.1, "m", "positive", "half contact-patch length", 0.0001, 1.0),
+        "sigma": ParamInfo(0.3, "m", "positive", "tire relaxation length", 0.001, 10.0),
+        "D": ParamInfo(3.0, "-", "positive", "side-force coefficient (cornering slope 7 D F_z per rad)", 0.0001, 100.0),
+        "c_Ma": ParamInfo(-2.0, "m/rad", "real", "aligning-moment coefficient", -1000.0, 1000.0),
+        "F_z": ParamInfo(10000.0, "N", "nonnegative", "vertical load (doc range 8000-20000)", 0.0, 1e+07),
         "alpha_g": ParamInfo(math.radians(10.0), "rad", f"open:0:{math.pi / 2}", "limiting slip angle of M_z"),
     }
 
