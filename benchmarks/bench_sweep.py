@@ -1,28 +1,30 @@
-"""Benchmark of the standard sweep: shimmy_jax (both batching strategies) against SciPy.
+"""Benchmark of the standard sweep: shimmy_jax's three strategies against SciPy and a numba loop.
 
-Run as `python benchmarks/bench_sweep.py` (no arguments); it prints everything, side by side:
+Run as `python benchmarks/bench_sweep.py` (no arguments); it prints everything, side by side, in
+one run on this machine (JAX gets one CPU device per core):
 
 * the standard sweep: the standard shimmying case (Table 1 and the spec's defaults except
   K_psi = 20000 N m/rad, C_psi = 15 N m s/rad, M_s = 750 kg, F_z = M_s g), flat runway,
-  1000 speeds evenly from 1 to 80 m/s, t_final 3 s, rtol 1e-6, atol 1e-9, psi0 = 0.001 rad,
-  with the lock-step and the vmap strategy on one device, lock-step in one block of all 1000
-  lanes, lock-step in chunks of four blocks (checked bit for bit against the default chunks),
-  and lock-step on one host device per CPU core (a subprocess with
-  XLA_FLAGS=--xla_force_host_platform_device_count);
+  1000 speeds evenly from 1 to 80 m/s, t_final 3 s, rtol 1e-6, atol 1e-9, psi0 = 0.001 rad:
+  the fused strategy (the default) on every core and on one device, with its bits checked
+  against a run in other chunks and on one device; lock-step and vmap on one device;
+* the compiled baseline: the same sweep as one Dopri5 solve per speed written in numba
+  (`numba_dopri5.py`, `prange` over the speeds on every core, the same tolerances, tableau,
+  step-size rule and amplitude window);
 * scipy.integrate.solve_ivp (RK45, the same tolerances, a plain NumPy right-hand side written
   below) on a sample of the same speeds, extrapolated per trajectory to the whole sweep;
 * the agreement of the amplitude with an rtol 1e-10 reference inside the unstable band;
-* a rough-runway sweep (64 speeds x 4 realisations) with both strategies.
+* a rough-runway sweep (64 speeds x 4 realisations): the fused cost per lane-step against the
+  flat sweep's, and the other strategies.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import datetime
-import json
 import math
 import os
 import platform
-import subprocess
 import sys
 import time
 
@@ -104,18 +106,15 @@ def scipy_per_trajectory():
     return float(np.mean(times)), times, steps
 
 
-# ----- multi-device child ------------------------------------------------------------------------------
-def child_multi_device():
-    import jax
-
-    res = run_sweep("lockstep")
-    print(json.dumps({"devices": len(jax.devices()), "line": describe(
-        f"lockstep, {len(jax.devices())} host devices", res), "run_s": res.run_s}))
+def lane_step_ns(res):
+    """Wall time per lane-step computed, ns (every lane's own steps)."""
+    return res.run_s / float(np.sum(res.num_steps)) * 1e9
 
 
 def main():
     import jax
 
+    jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)
     import shimmy_jax as sj
 
     print(f"shimmy_jax {sj.__version__} sweep benchmark, {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC")
@@ -124,30 +123,47 @@ def main():
     print(f"load average at start: {open('/proc/loadavg').read().split()[:3]}")
     print(f"standard sweep: {N_SPEEDS} speeds {V_MIN:g}..{V_MAX:g} m/s, t_final {T_FINAL:g} s, rtol {RTOL:g}, "
           f"atol {ATOL:g}, psi0 {PSI0:g} rad, flat runway, K_psi 20000, C_psi 15, M_s 750, F_z = M_s g\n")
+    one = jax.devices()[:1]
+    n_dev = len(jax.devices())
 
     results = {}
+    results["fused"] = run_sweep("fused")
+    print(describe(f"shimmy_jax fused, {n_dev} devices", results["fused"]), flush=True)
+    again = run_sweep("fused")  # warm: the compiled program is reused
+    print(describe(f"shimmy_jax fused, {n_dev} devices, again", again), flush=True)
+    if again.run_s < results["fused"].run_s:
+        results["fused"] = dataclasses.replace(again, compile_s=results["fused"].compile_s)
+    fused_one = run_sweep("fused", devices=one)
+    chunked = run_sweep("fused", devices=one, chunk_size=1000)
+    fields = ("amplitude_rad", "smooth_amplitude_rad", "status", "num_steps", "num_rejected", "t_end_s")
+    same_dev = all(np.array_equal(getattr(fused_one, f), getattr(results["fused"], f), equal_nan=True) for f in fields)
+    same_chunk = all(np.array_equal(getattr(chunked, f), getattr(fused_one, f), equal_nan=True) for f in fields)
+    print(describe("shimmy_jax fused, 1 device", fused_one)
+          + f" | bit-identical to {n_dev} devices: {same_dev}", flush=True)
+    print(describe(f"shimmy_jax fused, 1 device, chunks of {chunked.settings['chunk_size']}", chunked)
+          + f" | bit-identical to chunks of {fused_one.settings['chunk_size']}: {same_chunk}", flush=True)
     for strategy in ("lockstep", "vmap"):
-        results[strategy] = run_sweep(strategy)
+        results[strategy] = run_sweep(strategy, devices=one)
         print(describe(f"shimmy_jax {strategy}, 1 device", results[strategy]), flush=True)
-    wide = run_sweep("lockstep", lockstep_block=1000)
-    print(describe("shimmy_jax lockstep, 1 block of 1000", wide), flush=True)
-    chunked = run_sweep("lockstep", chunk_size=1000)
-    same = all(np.array_equal(getattr(chunked, f), getattr(results["lockstep"], f), equal_nan=True)
-               for f in ("amplitude_rad", "status", "num_steps"))
-    print(describe(f"shimmy_jax lockstep, chunks of {chunked.settings['chunk_size']}", chunked)
-          + f" | bit-identical to the default chunks of {results['lockstep'].settings['chunk_size']}: {same}",
-          flush=True)
 
-    n_dev = os.cpu_count() or 1
-    multi = None
-    if n_dev > 1:
-        env = dict(os.environ, XLA_FLAGS=f"--xla_force_host_platform_device_count={n_dev}")
-        done = subprocess.run([sys.executable, __file__, "--child"], env=env, capture_output=True, text=True)
-        if done.returncode == 0:
-            multi = json.loads(done.stdout.strip().splitlines()[-1])
-            print(multi["line"].replace("lockstep,", "shimmy_jax lockstep,", 1), flush=True)
-        else:
-            print(f"multi-device run failed: {done.stderr.strip().splitlines()[-1:]}")
+    numba_res = None
+    try:
+        import numba
+        import numba_dopri5
+
+        numba.set_num_threads(os.cpu_count() or 1)
+        numba_res = numba_dopri5.numba_sweep(standard_params().to_dict(), np.linspace(V_MIN, V_MAX, N_SPEEDS),
+                                             t_final=T_FINAL, psi0=PSI0, rtol=RTOL, atol=ATOL)
+        amp = numba_res["amplitude"]
+        ref = results["fused"].amplitude_rad[:, 0]
+        band = ref > 1e-2
+        label = f"numba Dopri5, {numba.get_num_threads()} threads"
+        print(f"{label:<34} compile {numba_res['compile_s']:6.2f} s | run {numba_res['run_s']:7.3f} s | "
+              f"steps/lane mean {np.mean(numba_res['num_steps']):7.0f} max {np.max(numba_res['num_steps']):6d} | "
+              f"amplitude vs fused, max relative in the band "
+              f"{np.max(np.abs(amp[band] - ref[band]) / ref[band]):.1e}", flush=True)
+    except ImportError as exc:
+        print(f"numba baseline skipped: {exc} (pip install numba)")
 
     per_traj, times, steps = scipy_per_trajectory()
     scipy_total = per_traj * N_SPEEDS
@@ -155,18 +171,19 @@ def main():
           f"{', '.join(f'{t:.2f}' for t in times)} s; {int(np.mean(steps))} steps mean) -> "
           f"{scipy_total:.1f} s for {N_SPEEDS} trajectories\n")
 
+    fused = results["fused"]
+    print(f"target fused standard sweep <= 1.5 s: run {fused.run_s:.3f} s on {n_dev} devices")
+    if numba_res is not None:
+        print(f"target fused <= 0.35 x numba: {fused.run_s / numba_res['run_s']:.3f} x "
+              f"({fused.run_s:.3f} s against {numba_res['run_s']:.3f} s)")
     for name, res in results.items():
-        ratio = scipy_total / res.run_s
-        print(f"speed-up {name:<9} {ratio:8.1f} x SciPy per trajectory (target >= 300), run {res.run_s:.3f} s "
-              f"(target < 3 s), compile {res.compile_s:.2f} s (target < 10 s)")
-    if multi:
-        print(f"speed-up lockstep on {multi['devices']} devices {scipy_total / multi['run_s']:.1f} x, "
-              f"run {multi['run_s']:.3f} s")
+        print(f"speed-up {name:<9} {scipy_total / res.run_s:8.1f} x SciPy per trajectory (target >= 600 for fused), "
+              f"run {res.run_s:.3f} s, compile {res.compile_s:.2f} s (target < 5 s)")
 
     # Accuracy inside the unstable band, against an rtol 1e-10 reference on every 20th speed.
     speeds = np.linspace(V_MIN, V_MAX, N_SPEEDS)
     sample = np.arange(0, N_SPEEDS, 20)
-    ref = run_sweep("vmap", speeds=speeds[sample], rtol=1e-10, atol=1e-13)
+    ref = run_sweep("vmap", speeds=speeds[sample], rtol=1e-10, atol=1e-13, devices=one)
     ref_amp = ref.amplitude_rad[:, 0]
     band = ref_amp > 1e-2  # inside the shimmy band: a limit cycle of at least 0.01 rad
     lo, hi = speeds[sample][band].min(), speeds[sample][band].max()
@@ -178,18 +195,23 @@ def main():
         print(f"agreement {name:<9} max relative amplitude error in the band {rel.max():.2e} (target 1e-4), "
               f"median {np.median(rel):.2e}")
 
-    # Rough runway: lanes whose step sizes vary at different times.
+    # Rough runway: the fused lane-step against the flat one, and the other strategies.
     print()
     rough = sj.RoughRunway()
     rough_speeds = np.linspace(V_MIN, V_MAX, 64)
-    for strategy in ("lockstep", "vmap"):
-        res = run_sweep(strategy, speeds=rough_speeds, runway=rough, realisations=4)
-        print(describe(f"rough 64 x 4, {strategy}", res), flush=True)
+    flat_small = run_sweep("fused", speeds=np.repeat(rough_speeds, 4), devices=one)  # the same lanes, flat
+    for strategy in ("fused", "lockstep", "vmap"):
+        res = run_sweep(strategy, speeds=rough_speeds, runway=rough, realisations=4, devices=one)
+        print(describe(f"rough 64 x 4, {strategy}, 1 device", res), flush=True)
+        if strategy == "fused":
+            res = run_sweep(strategy, speeds=rough_speeds, runway=rough, realisations=4, devices=one)  # warm
+            print(describe("rough 64 x 4, fused, 1 device, again", res), flush=True)
+            print(describe("flat, the same 256 lanes, fused, 1 device", flat_small), flush=True)
+            print(f"target rough lane-step <= 2 x flat: {lane_step_ns(res) / lane_step_ns(flat_small):.2f} x "
+                  f"({lane_step_ns(res):.1f} against {lane_step_ns(flat_small):.1f} ns per lane-step)", flush=True)
     print(f"\nload average at end: {open('/proc/loadavg').read().split()[:3]}")
 
 
 if __name__ == "__main__":
-    if "--child" in sys.argv:
-        child_multi_device()
-    else:
-        main()
+    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+    main()

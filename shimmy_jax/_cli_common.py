@@ -14,7 +14,7 @@ import numpy as np
 
 from ._errors import ArgumentError, ParameterError
 
-__all__ = ["add_model_options", "add_out_options", "load_model_and_params", "prepare_out", "atomic_path",
+__all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax", "load_model_and_params", "prepare_out", "atomic_path",
            "write_text", "dumps_json", "write_json", "finite_or_none", "check_memory", "translate_errors"]
 
 
@@ -38,6 +38,76 @@ def add_out_options(p: argparse.ArgumentParser, default: str | None) -> None:
     text = f"output directory (default: {default})" if default else "output directory (default: none, print only)"
     p.add_argument("--out", metavar="DIR", default=default, help=text)
     p.add_argument("--force", action="store_true", help="overwrite files that already exist in DIR")
+
+
+def add_devices_option(group) -> None:
+    """--devices N: how many devices a batched command runs on (CPU: one per core by default)."""
+    group.add_argument("--devices", default=None, metavar="N",
+                       help="devices to run on: on CPU, N CPU devices, each solving its own blocks of runs "
+                            "(default: one per core); on a GPU machine, the first N GPUs (default: all)")
+
+
+def _devices_count(args) -> int | None:
+    value = getattr(args, "devices", None)
+    if value is None:
+        return None
+    try:
+        n = int(str(value))
+    except ValueError:
+        n = None
+    if n is None or n < 1 or str(value).strip() != str(n):
+        raise ArgumentError("--devices", value, "an integer >= 1 (devices to run on)")
+    return n
+
+
+def cache_dir() -> Path:
+    """The directory of JAX's persistent compilation cache for the command line."""
+    base = os.environ.get("SHIMMY_JAX_CACHE_DIR")
+    if base:
+        return Path(base)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "shimmy_jax" / "jax"
+
+
+def configure_jax(args) -> None:
+    """Sets up JAX for a command, before it starts its backend: CPU devices and the compilation cache.
+
+    As many CPU devices as `--devices` asks (default: one per core), so that a sweep runs blocks of
+    runs on every core; and JAX's persistent compilation cache under the user's cache directory
+    (`cache_dir`), so that a second run of any command starts warm, unless `--no-cache`. Where the
+    backend has already started (the command line called from Python), the devices stay as they are
+    and an explicit `--devices` that differs is refused.
+    """
+    import jax
+
+    n = _devices_count(args)
+    from jax._src import xla_bridge
+
+    if not xla_bridge.backends_are_initialized():
+        jax.config.update("jax_num_cpu_devices", n or os.cpu_count() or 1)
+    elif n is not None and jax.default_backend() == "cpu" and len(jax.devices()) < n:
+        raise ArgumentError("--devices", n, f"at most {len(jax.devices())} (JAX started with that many CPU devices "
+                            "before this command: set jax_num_cpu_devices before JAX starts)")
+    if not getattr(args, "no_cache", False):
+        path = cache_dir()
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            return  # no cache where none can be written: every command still works, it compiles
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def sweep_devices(args):
+    """The devices a batched command runs on: the first `--devices` of `jax.devices()`, or all (None)."""
+    import jax
+
+    n = _devices_count(args)
+    if n is None:
+        return None
+    devices = jax.devices()
+    if n > len(devices):
+        raise ArgumentError("--devices", n, f"at most {len(devices)} ({jax.default_backend()} devices here)")
+    return devices[:n]
 
 
 def load_model_and_params(args):

@@ -9,7 +9,15 @@ import sys
 
 import numpy as np
 
-from ._cli_common import add_model_options, atomic_path, dumps_json, load_model_and_params, prepare_out, write_json, write_text
+from ._cli_common import (
+    add_model_options,
+    atomic_path,
+    dumps_json,
+    load_model_and_params,
+    prepare_out,
+    write_json,
+    write_text,
+)
 from ._errors import ArgumentError
 from ._params import parse_number
 

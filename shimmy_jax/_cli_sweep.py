@@ -3,10 +3,18 @@
 from __future__ import annotations
 
 import csv
-import shutil
 import sys
 
-from ._cli_common import add_model_options, add_out_options, dumps_json, load_model_and_params, prepare_out, write_json
+from ._cli_common import (
+    add_devices_option,
+    add_model_options,
+    add_out_options,
+    dumps_json,
+    load_model_and_params,
+    prepare_out,
+    sweep_devices,
+    write_json,
+)
 from ._errors import ArgumentError
 from ._params import parse_number
 
@@ -44,8 +52,10 @@ def register(sub) -> None:
     s.add_argument("--psi0", default="0.001", help="initial torsion angle offset in rad (default: 0.001)")
     s.add_argument("--rtol", default="1e-6", help="relative tolerance (default: 1e-6)")
     s.add_argument("--atol", default="1e-9", help="absolute tolerance (default: 1e-9)")
-    s.add_argument("--strategy", default=None, choices=("lockstep", "vmap"),
-                   help="batching: a shared step per block of lanes (lockstep, default) or independent steps (vmap)")
+    s.add_argument("--strategy", default=None, choices=("fused", "lockstep", "vmap"),
+                   help="batching: every run its own Dopri5 steps, blocks of runs in one fused loop (fused, default); "
+                        "a shared step per block of runs (lockstep); diffrax solves under jax.vmap (vmap)")
+    add_devices_option(s)
     s.add_argument("--chunk-size", type=int, default=None,
                    help="lanes per chunk, the unit written to disk and resumed (default: one lock-step block of "
                         "at most 256 lanes on CPU); it never changes the results")
@@ -139,20 +149,20 @@ def _cmd_sweep(args) -> int:
     rtol = parse_number("--rtol", args.rtol, "positive")
     atol = parse_number("--atol", args.atol, "positive")
     out = prepare_out(args.out, FILES, args.force)
-    chunks = out / CHUNK_DIR
-    if args.force and chunks.exists():
-        shutil.rmtree(chunks)  # --force starts over instead of resuming
+    chunks = out / CHUNK_DIR  # --force starts over there, once the sweep holds the directory's lock
 
     speeds = np.linspace(v_min, v_max, args.n_v)
     try:
         result = sweep(params, speeds, runway, realisations, model=model, seed=args.seed, t_final=t_final,
                        window=window, psi0=psi0, rtol=rtol, atol=atol,
                        strategy=args.strategy or DEFAULT_STRATEGY, chunk_size=args.chunk_size,
-                       out_dir=chunks, progress=not args.no_progress)
+                       out_dir=chunks, overwrite=args.force, progress=not args.no_progress,
+                       devices=sweep_devices(args))
     except ArgumentError as exc:
         # Name the command-line options rather than the Python arguments.
         if exc.key == "out_dir":
-            raise ArgumentError("--out", args.out, exc.accepted + "; or add --force to start over",
+            locked = "lock" in (exc.reason or "")  # --force never takes over a running sweep
+            raise ArgumentError("--out", args.out, exc.accepted + ("" if locked else "; or add --force to start over"),
                                 exc.reason) from None
         raise
 

@@ -60,3 +60,7 @@ class SweepInterrupted(KeyboardInterrupt):
     def __init__(self, message: str, finished: int = 0, total: int = 0):
         super().__init__(message)
         self.finished, self.total = finished, total
+
+
+class Terminated(BaseException):
+    """Raised by the command line's SIGTERM handler, so that a terminated command ends like an interrupted one."""

@@ -50,7 +50,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
 from . import _fused, _lanes
-from ._errors import ArgumentError, SweepInterrupted
+from ._errors import ArgumentError, SweepInterrupted, Terminated
 from ._lanes import fetch as _fetch
 from ._lanes import put as _put
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
@@ -406,6 +406,13 @@ def _open_out_dir(out_dir: Path, meta: dict) -> None:
         _write_atomic(meta_path, lambda fh: fh.write(text))
 
 
+def _clear_out_dir(out_dir: Path) -> None:
+    """Deletes a sweep's chunks, metadata and temporaries (the caller holds the lock, which stays)."""
+    for path in [*out_dir.glob("chunk_*.npz"), *out_dir.glob(".*.tmp"), out_dir / "sweep_meta.json"]:
+        if path.exists():
+            path.unlink()
+
+
 def _acquire_lock(out_dir: Path):
     """An exclusive lock on `out_dir/.sweep.lock`, held while the returned file stays open.
 
@@ -439,14 +446,25 @@ def _chunk_path(out_dir: Path, k: int) -> Path:
     return out_dir / f"chunk_{k:06d}.npz"
 
 
-def _load_chunk(path: Path, n: int) -> dict | None:
+def _settings_digest(settings: dict) -> np.ndarray:
+    """SHA-256 of a sweep's settings, stored in each of its chunks: a chunk names the sweep it belongs to."""
+    text = json.dumps(settings, sort_keys=True).encode()
+    return np.frombuffer(hashlib.sha256(text).digest(), dtype=np.uint8)
+
+
+def _load_chunk(path: Path, n: int, settings_sha: np.ndarray | None = None) -> dict | None:
+    """A chunk's fields, or None for a damaged chunk, one of another shape or (with `settings_sha`) one
+    written by a sweep with other settings."""
     try:
         with open(path, "rb") as fh, np.load(fh) as z:
             data = {f: z[f] for f in _FIELDS}
             digest = z["sha256"]
+            owner = z["settings_sha256"] if "settings_sha256" in z.files else None
     except Exception:  # a damaged or foreign file (e.g. a disk error): recompute the chunk
         return None
     if not np.array_equal(digest, _digest(data)):  # damaged contents: never read as data
+        return None
+    if settings_sha is not None and (owner is None or not np.array_equal(owner, settings_sha)):
         return None
     return data if all(v.shape == (n,) for v in data.values()) else None
 
@@ -472,6 +490,7 @@ def sweep(
     lockstep_block: int | None = None,
     block: int | None = None,
     out_dir: str | Path | None = None,
+    overwrite: bool = False,
     progress: bool = True,
     keep=None,
     devices=None,
@@ -517,6 +536,9 @@ def sweep(
             any chunk size and on any number of devices).
         out_dir: directory for finished chunks; a sweep with the same settings resumes from
             the chunks already there. None: keep everything in memory.
+        overwrite: start over in `out_dir`: its chunks and metadata are deleted (once this sweep
+            holds the directory's lock, so never under a sweep still running there) instead of
+            resumed.
         progress: show a progress bar over chunks on stderr.
         keep: (speed index, realisation index) pairs, or with a parameter batch (speed,
             realisation, param0, ...) index tuples (a pair means the first parameter set), whose
@@ -548,7 +570,7 @@ def sweep(
     if not isinstance(params, model.Params):
         raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
     params.validate()
-    speeds_arr = np.atleast_1d(check_arg("speeds", speeds, "nonnegative", "m/s")).astype(np.float64)
+    speeds_arr = np.atleast_1d(model.check_speed(speeds, "speeds")).astype(np.float64)
     if speeds_arr.ndim != 1:
         raise ArgumentError("speeds", f"shape {speeds_arr.shape}", "a 1-D array of speeds (m/s)")
     runway = FlatRunway() if runway is None else runway
@@ -645,8 +667,15 @@ def sweep(
         if out_path.exists() and not out_path.is_dir():
             raise ArgumentError("out_dir", str(out_path), "a directory (this path is a file)")
         if jax.process_index() == 0:
-            _open_out_dir(out_path, settings)
-            lock = _acquire_lock(out_path)  # released when `lock` is closed at the end (or collected)
+            out_path.mkdir(parents=True, exist_ok=True)
+            lock = _acquire_lock(out_path)  # first: released when `lock` is closed at the end (or collected)
+            try:
+                if overwrite:
+                    _clear_out_dir(out_path)
+                _open_out_dir(out_path, settings)
+            except BaseException:
+                lock.close()
+                raise
 
     # Lane tables: lane l is (speed i_v, realisation i_r, parameter set i_p), row-major.
     i_v, i_r, i_p = (a.ravel() for a in np.unravel_index(np.arange(n_lanes), shape))
@@ -692,13 +721,21 @@ def sweep(
                      (rtol, jnp.float64), (atol, jnp.float64)))
 
     done: dict[int, dict] = {}
+    owner = _settings_digest(settings)
     if out_path is not None:
+        rejected = []
         for k in range(n_chunks):
             path = _chunk_path(out_path, k)
             if path.exists():
-                data = _load_chunk(path, min(chunk_size, n_lanes - k * chunk_size))
+                data = _load_chunk(path, min(chunk_size, n_lanes - k * chunk_size), owner)
                 if data is not None:
                     done[k] = data
+                else:
+                    rejected.append(path.name)
+        if rejected:
+            warnings.warn(f"sweep: {len(rejected)} chunk file(s) in {out_path} are damaged or belong to a sweep "
+                          f"with other settings ({rejected[0]}{', ...' if len(rejected) > 1 else ''}): they are "
+                          "recomputed", RuntimeWarning, stacklevel=2)
 
     todo = [k for k in range(n_chunks) if k not in done]
     bar = tqdm(total=n_chunks, initial=len(done), desc="sweep chunks", unit="chunk", disable=not progress,
@@ -706,7 +743,8 @@ def sweep(
 
     def finish_chunk(k, data):
         if out_path is not None and jax.process_index() == 0:
-            _write_atomic(_chunk_path(out_path, k), lambda fh, d=data: np.savez(fh, sha256=_digest(d), **d))
+            _write_atomic(_chunk_path(out_path, k),
+                          lambda fh, d=data: np.savez(fh, sha256=_digest(d), settings_sha256=owner, **d))
         done[k] = data
         bar.update(1)
 
@@ -733,11 +771,13 @@ def sweep(
                     out = _fetch(compiled(*statics, *lane_inputs(start), *scalars, max_steps))
                     parts.append({f: np.asarray(out[f]) for f in _FIELDS})
                 finish_chunk(k, {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS})
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, Terminated) as exc:
         where = (f"; they are saved in {out_path}: run the same sweep again to resume from them"
                  if out_path is not None else "")
-        raise SweepInterrupted(f"sweep interrupted: {len(done)} of {n_chunks} chunks finished{where}",
-                               finished=len(done), total=n_chunks) from None
+        text = f"sweep stopped: {len(done)} of {n_chunks} chunks finished{where}"
+        if isinstance(exc, Terminated):
+            raise Terminated(text) from None
+        raise SweepInterrupted(text, finished=len(done), total=n_chunks) from None
     finally:
         bar.close()
         if lock is not None:

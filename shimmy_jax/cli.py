@@ -16,13 +16,14 @@ from ._cli_common import (
     add_model_options,
     add_out_options,
     atomic_path,
+    configure_jax,
     load_model_and_params,
     prepare_out,
     translate_errors,
     write_json,
     write_text,
 )
-from ._errors import ShimmyError
+from ._errors import ShimmyError, Terminated
 
 __all__ = ["main", "build_parser"]
 
@@ -128,11 +129,15 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for register in COMMANDS:
         register(sub)
+    for command in sub.choices.values():
+        command.add_argument("--no-cache", action="store_true",
+                             help="do not use JAX's persistent compilation cache (default: compiled code is kept "
+                                  "under ~/.cache/shimmy_jax/jax, or $SHIMMY_JAX_CACHE_DIR, so that a second run "
+                                  "starts warm)")
     return parser
 
 
-class Terminated(BaseException):
-    """Raised by the SIGTERM handler of `main`, so that a terminated command ends like an interrupted one."""
+_KEPT = "files already written are complete, the one in progress was not written"
 
 
 def _on_sigterm(signum, frame):
@@ -145,6 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
+        configure_jax(args)
+    except ShimmyError as exc:
+        print(f"shimmy-jax {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    try:
         previous = signal.signal(signal.SIGTERM, _on_sigterm)
     except ValueError:  # not the main thread: leave SIGTERM alone
         previous = None
@@ -153,13 +163,11 @@ def main(argv: list[str] | None = None) -> int:
     except ShimmyError as exc:
         print(f"shimmy-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print(f"shimmy-jax {args.command}: interrupted (SIGINT); files already written are complete, "
-              "the one in progress was not written", file=sys.stderr)
+    except KeyboardInterrupt as exc:
+        print(f"shimmy-jax {args.command}: interrupted (SIGINT); " + (str(exc) or _KEPT), file=sys.stderr)
         return 130
-    except Terminated:
-        print(f"shimmy-jax {args.command}: terminated (SIGTERM); files already written are complete, "
-              "the one in progress was not written", file=sys.stderr)
+    except Terminated as exc:
+        print(f"shimmy-jax {args.command}: terminated (SIGTERM); " + (str(exc) or _KEPT), file=sys.stderr)
         return 143
     finally:
         if previous is not None:

@@ -53,7 +53,8 @@ def test_damaged_chunk_is_recomputed_not_read(tmp_path):
     np.savez(chunks[1], **fake)
     # A truncated file, as a full disk would leave it.
     chunks[2].write_bytes(chunks[2].read_bytes()[:40])
-    again = sj.sweep(**_args(out))
+    with pytest.warns(RuntimeWarning, match="2 chunk file.*damaged"):
+        again = sj.sweep(**_args(out))
     np.testing.assert_array_equal(again.amplitude_rad, first.amplitude_rad)
     with np.load(chunks[1]) as z:
         assert np.array_equal(z["sha256"], _digest({k: z[k] for k in z.files if k != "sha256"}))

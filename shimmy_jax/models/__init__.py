@@ -5,8 +5,8 @@ and `_somieski.py` for the smallest example) and register it below by name.
 See docs/models.md.
 """
 
-from ._base import GearModel as GearModel
 from ._base import MAX_SPEED as MAX_SPEED
+from ._base import GearModel as GearModel
 from ._nlg5 import NLG5 as NLG5
 from ._nlg5 import NLG5Params as NLG5Params
 from ._somieski import Somieski as Somieski
