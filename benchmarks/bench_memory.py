@@ -1,7 +1,7 @@
 """Benchmark: peak resident memory of a chunked sweep does not grow with the number of cases.
 
-Runs the same sweep (standard shimmying case, flat runway, 0.3 s runs, chunks of 2000 lanes) of
-10 000 and of 100 000 cases, each in a fresh process (twice per size, to show the run-to-run
+Runs the same sweep (standard shimmying case, flat runway, 0.3 s runs, chunks of 2000 lanes, the
+default fused strategy on one CPU device per core) of 10 000 and of 100 000 cases, each in a fresh process (twice per size, to show the run-to-run
 spread of the baseline: JAX, XLA and the compiled solve), and prints the peak RSS of each side by
 side. Run: python benchmarks/bench_memory.py [N ...]
 """
@@ -12,7 +12,9 @@ import sys
 import time
 
 CHILD = """
-import resource, sys, time, numpy as np, shimmy_jax as sj
+import os, resource, sys, time, jax
+jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)  # the fused blocks on every core, as the CLI does
+import numpy as np, shimmy_jax as sj
 n = int(sys.argv[1])
 p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
 t0 = time.perf_counter()

@@ -120,21 +120,22 @@ def init(field, out_of_bounds, y0, t1, rtol, atol) -> Carry:
                  sum_sq=zeros, steps=izeros, rejected=izeros, status=status)
 
 
-def pending(c: Carry, ts):
-    """Lanes whose last accepted step covers their next window sample (lanes still of use)."""
-    n = ts.shape[0]
+def pending(c: Carry, ts, n):
+    """Lanes whose last accepted step covers their next window sample (lanes still of use).
+
+    `ts` holds the `n` sample times, padded at its end with anything (`n` may be traced).
+    """
     useful = (c.status == STATUS_RUNNING) | (c.status == 0)
     return useful & (c.sample < n) & (ts[jnp.minimum(c.sample, n - 1)] <= c.seg_t1)
 
 
-def _take_sample(c: Carry, ts, eq) -> Carry:
+def _take_sample(c: Carry, ts, n, eq) -> Carry:
     """Takes the next window sample from the last accepted step's dense output, where it covers it.
 
     One sample per lane and loop iteration: a lane whose step covers several samples takes the
     others in the next iterations before it steps on, so the loop body has no inner loop.
     """
-    n = ts.shape[0]
-    take = pending(c, ts)
+    take = pending(c, ts, n)
     k = jnp.minimum(c.sample, n - 1)
     width = c.seg_t1 - c.seg_t0
     u = jnp.where(width > 0, (ts[k] - c.seg_t0) / jnp.where(width > 0, width, 1.0), 0.0)
@@ -157,7 +158,7 @@ def _take_sample(c: Carry, ts, eq) -> Carry:
     )
 
 
-def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, eq, angle: int, rtol, atol, max_steps,
+def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq, angle: int, rtol, atol, max_steps,
             max_iters) -> Carry:
     """Runs at most `max_iters` loop iterations (one Dopri5 step in every running lane each).
 
@@ -165,7 +166,8 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, eq, angle: int
         field, out_of_bounds: as for `init`.
         carry: from `init` or a previous `segment`.
         t1: final time, s; t1_floor: t1 less 100 ULPs (diffrax's threshold for landing on t1).
-        ts: the window's sample times, s, increasing.
+        ts: the window's sample times, s, increasing, padded at the end to any length;
+            n_samples: how many there are (traced: one compiled program serves every window).
         eq: the angle's equilibrium per lane.
         angle: row of the angle in the state.
         rtol, atol: tolerances; max_steps: step limit per lane (accepted and rejected).
@@ -174,13 +176,13 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, eq, angle: int
 
     def cond(state):
         c, it = state
-        return (it < max_iters) & jnp.any((c.status == STATUS_RUNNING) | pending(c, ts))
+        return (it < max_iters) & jnp.any((c.status == STATUS_RUNNING) | pending(c, ts, n_samples))
 
     def body(state):
         c, it = state
-        c = _take_sample(c, ts, eq)
+        c = _take_sample(c, ts, n_samples, eq)
         # A lane steps on once its last step's samples are all taken.
-        running = (c.status == STATUS_RUNNING) & ~pending(c, ts)
+        running = (c.status == STATUS_RUNNING) & ~pending(c, ts, n_samples)
         t0, tn, y0 = c.tprev, c.tnext, c.y
         h = tn - t0
         ks = [h * c.f]
@@ -242,7 +244,7 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, eq, angle: int
     return carry
 
 
-def finish(c: Carry, n_samples: int) -> dict:
+def finish(c: Carry, n_samples) -> dict:
     """Per-lane results of a finished block: amplitudes (NaN where failed), status, t_end, step counts."""
     steady = parabolic_peak(c.best_a, c.best_b, c.best_c, c.best_k, n_samples)
     smooth = jnp.sqrt(2.0 * c.sum_sq / (n_samples - 1))

@@ -77,20 +77,19 @@ class FusedPlan:
         params_axis: None for one parameter set shared by all lanes, 0 for one per lane.
         block: lanes per block (per device and segment).
         devices: the devices, one block each.
-        n_samples: window samples per lane.
     """
 
-    def __init__(self, model, mode, runway, params_axis, block, devices, n_samples):
+    def __init__(self, model, mode, runway, params_axis, block, devices):
         self.model, self.mode, self.runway, self.params_axis = model, mode, runway, params_axis
-        self.block, self.devices, self.n_dev, self.n_samples = block, list(devices), len(devices), n_samples
+        self.block, self.devices, self.n_dev = block, list(devices), len(devices)
         self.mesh = Mesh(np.asarray(self.devices), ("lanes",))
         self.lanes = NamedSharding(self.mesh, PartitionSpec("lanes"))
         self.rows = NamedSharding(self.mesh, PartitionSpec(None, "lanes"))
         self.replicated = NamedSharding(self.mesh, PartitionSpec())
 
     # ----- the per-device program -----------------------------------------------------------------
-    def _device_fn(self, carry, runway, params, V, r_index, active, reset, seed, ts, t1, t1f, psi0, rtol, atol,
-                   max_steps, max_iters):
+    def _device_fn(self, carry, runway, params, V, r_index, active, reset, seed, ts, n_samples, t1, t1f, psi0, rtol,
+                   atol, max_steps, max_iters):
         model, i = self.model, self.model.index(self.model.angle)
         lane_rw, rw_axis, build = _lane_runway(self.mode, runway, r_index, seed)
         vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, build(w))),
@@ -106,9 +105,9 @@ class FusedPlan:
         fresh = _fused.init(field, oob, y0, t1, rtol, atol)
         fresh = fresh._replace(status=jnp.where(active, fresh.status, _IDLE))
         carry = jax.tree_util.tree_map(lambda old, new: jnp.where(reset[0], new, old), carry, fresh)
-        carry = _fused.segment(field, oob, carry, t1, t1f, ts, eq, i, rtol, atol, max_steps, max_iters)
-        busy = (carry.status == _fused.STATUS_RUNNING) | _fused.pending(carry, ts)
-        return carry, _fused.finish(carry, self.n_samples), (~jnp.any(busy))[None]
+        carry = _fused.segment(field, oob, carry, t1, t1f, ts, n_samples, eq, i, rtol, atol, max_steps, max_iters)
+        busy = (carry.status == _fused.STATUS_RUNNING) | _fused.pending(carry, ts, n_samples)
+        return carry, _fused.finish(carry, n_samples), (~jnp.any(busy))[None]
 
     def _specs(self, carry_shapes, runway, params):
         lane = PartitionSpec("lanes")
@@ -117,13 +116,13 @@ class FusedPlan:
                                             carry_shapes)
         p_spec = jax.tree_util.tree_map(lambda _: rep if self.params_axis is None else lane, params)
         rw_spec = jax.tree_util.tree_map(lambda _: rep, runway)
-        ins = (carry_spec, rw_spec, p_spec, lane, lane, lane, lane) + (rep,) * 9
+        ins = (carry_spec, rw_spec, p_spec, lane, lane, lane, lane) + (rep,) * 10
         outs = (carry_spec, {f: lane for f in FIELDS}, lane)
         return ins, outs
 
     def carry_shapes(self, params_block, V_block, scalars):
         """Shapes of one device's loop state (for a block), from tracing `_fused.init`."""
-        def one(params, V, r_index, seed, ts, t1, t1f, psi0, rtol, atol):
+        def one(params, V, r_index, seed, ts, n_samples, t1, t1f, psi0, rtol, atol):
             model = self.model
             lane_rw, rw_axis, build = _lane_runway(self.mode, self.runway, r_index, seed)
             vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, build(w))),
@@ -134,7 +133,7 @@ class FusedPlan:
                                y0, t1, rtol, atol)
 
         r = jnp.zeros(V_block.shape, jnp.uint32)
-        return jax.eval_shape(one, params_block, V_block, r, *scalars[:7])
+        return jax.eval_shape(one, params_block, V_block, r, *scalars[:8])
 
     def compile(self, carry, params, inputs, scalars):
         """AOT-compiles the segment program for these global arguments; returns (executable, seconds)."""
@@ -156,7 +155,7 @@ def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, n_
         lane_inputs: block index -> host arrays (params, V, r_index) of its `block` lanes.
         n_lanes: lanes of the sweep (lanes of a block past it are padding, still solved).
         todo_blocks: the blocks to solve.
-        scalars: host scalars (seed, ts, t1, t1 floor, psi0, rtol, atol, max_steps).
+        scalars: host scalars (seed, padded ts, number of samples, t1, t1 floor, psi0, rtol, atol, max_steps).
         on_block: called as on_block(block index, {field: host array of `block` lanes}) as each finishes.
         stop: polled between segments; True ends the run early (finished blocks were reported).
 

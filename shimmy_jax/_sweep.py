@@ -621,7 +621,9 @@ def sweep(
         block = equal if lockstep_block is None else _check_int("lockstep_block", lockstep_block, 1)
         block = min(block, n_lanes)
     elif strategy == "fused":
-        block = min(equal if block is None else _check_int("block", block, 1), n_lanes)
+        # Default: `most` lanes, or a power of two for fewer, so that sweeps of similar size share one
+        # compiled program (in a process, and in the persistent compilation cache across runs).
+        block = min(most, _bucket(n_lanes, 8)) if block is None else _check_int("block", block, 1)
     else:
         block = 1
     if chunk_size is None:
@@ -709,7 +711,10 @@ def sweep(
     if random_runway and runway_dx is not None:
         keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(seed), r))(
             jnp.arange(realisations, dtype=jnp.uint32))
-        table = runway.tabulate(keys, float(speeds_arr.max()) * t_final + 2 * runway_dx, runway_dx)
+        # Nodes to cover the longest run, rounded up to a power of two: sweeps of similar lengths share
+        # one compiled program (the extra nodes are exact values of the same profile, never read).
+        nodes = _bucket(math.ceil((float(speeds_arr.max()) * t_final + 2 * runway_dx) / runway_dx) + 2, 1024)
+        table = runway.tabulate(keys, (nodes - 2.5) * runway_dx, runway_dx)
         mode, rw = "tabulated", jax.tree_util.tree_map(lambda a: _put(np.asarray(a), replicated), table)
     elif random_runway:
         mode, rw = "random", runway
@@ -811,7 +816,7 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
                  todo, scalars, finish_chunk) -> float:
     """Solves the chunks `todo` with the fused strategy; `finish_chunk(k, data)` gets each chunk. Returns compile s."""
     seed, ts, psi0, rtol, atol, max_steps = scalars
-    plan = _lanes.FusedPlan(model, mode, rw, None if n_p == 1 else 0, block, devices, ts.size)
+    plan = _lanes.FusedPlan(model, mode, rw, None if n_p == 1 else 0, block, devices)
     per_chunk = chunk_size // block
     n_blocks = -(-n_lanes // block)
     blocks = [b for k in todo for b in range(k * per_chunk, min((k + 1) * per_chunk, n_blocks))]
@@ -841,9 +846,18 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
             return hit
         return hit[0], 0.0
 
-    host_scalars = (np.uint32(seed), np.asarray(ts, np.float64), np.float64(ts[-1]), np.float64(_fused.t1_floor(ts[-1])),
-                    np.float64(psi0), np.float64(rtol), np.float64(atol), np.int32(max_steps))
+    # The window's samples padded to a power of two: one compiled program serves windows of similar length.
+    padded = np.full(_bucket(ts.size, 16), np.inf)
+    padded[:ts.size] = ts
+    host_scalars = (np.uint32(seed), padded, np.int32(ts.size), np.float64(ts[-1]),
+                    np.float64(_fused.t1_floor(ts[-1])), np.float64(psi0), np.float64(rtol), np.float64(atol),
+                    np.int32(max_steps))
     return _lanes.run_fused(plan, compiled_for, lane_inputs, n_lanes, blocks, host_scalars, on_block)
+
+
+def _bucket(n: int, smallest: int) -> int:
+    """The smallest power of two >= n and >= smallest."""
+    return max(smallest, 1 << max(0, int(n) - 1).bit_length())
 
 
 def _structure(obj):
