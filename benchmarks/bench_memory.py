@@ -1,9 +1,9 @@
 """Benchmark: peak resident memory of a chunked sweep does not grow with the number of cases.
 
 Runs the same sweep (standard shimmying case, flat runway, 0.3 s runs, chunks of 2000 lanes, the
-default fused strategy on one CPU device per core) of 10 000 and of 100 000 cases, each in a fresh process (twice per size, to show the run-to-run
-spread of the baseline: JAX, XLA and the compiled solve), and prints the peak RSS of each side by
-side. Run: python benchmarks/bench_memory.py [N ...]
+default fused strategy on one CPU device per core) of 10 000 and of 100 000 cases, each in a fresh
+process (twice per size, to show the run-to-run spread of the baseline: JAX, XLA and the compiled
+solve), and prints the peak RSS of each side by side. Run: python benchmarks/bench_memory.py [N ...]
 """
 
 import os

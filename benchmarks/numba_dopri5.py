@@ -9,8 +9,7 @@ the sweep's "vmap" strategy does with `diffrax.Dopri5()` and the default
 
 * the Butcher tableau, the dense-output coefficients and the error order are read from diffrax
   at import time (nothing retyped);
-* initial step: diffrax's `_select_initial_step` (Hairer's algorithm, RMS norm, scale
-  atol + |y0| rtol);
+* first step: `shimmy_jax._fused.DT0` (0.01 s), the step `diffeqsolve(..., dt0=None)` tries first;
 * error norm: RMS over the 9 states of y_error / (atol + max(|y0|, |y1|) rtol); a step is accepted
   when it is below 1; the next step is (t1 - t0) * clip(0.9 err^(-1/error_order)) within
   [1, 10] after an accepted step and [0.2, 0.9] after a rejected one;
@@ -37,6 +36,8 @@ import diffrax
 import numba
 import numpy as np
 
+from shimmy_jax import _fused
+
 # ----- Dopri5 as diffrax defines it -----------------------------------------------------------------
 _TABLEAU = diffrax.Dopri5.tableau
 _N_STAGES = len(_TABLEAU.b_sol)  # 7
@@ -48,6 +49,7 @@ B_ERROR = np.asarray(_TABLEAU.b_error, dtype=np.float64)
 C_MID = np.asarray(diffrax.Dopri5.interpolation_cls.c_mid, dtype=np.float64)
 # The order of the error estimate the PID controller uses (its exponent is 1 / ERROR_ORDER).
 ERROR_ORDER = float(diffrax.Dopri5().error_order(diffrax.ODETerm(lambda t, y, args: y)))
+DT0 = float(_fused.DT0)
 # First same as last: the last stage is evaluated at t1 on the solution y1 (its weights are b_sol),
 # so the solution needs no extra combination and its derivative starts the next step.
 assert np.array_equal(_TABLEAU.b_sol[:-1], A_LOWER[-1]) and _TABLEAU.b_sol[-1] == 0 and _TABLEAU.c[-1] == 1
@@ -109,22 +111,6 @@ def _rms(x):
 
 
 @_jit
-def _initial_step(y0, f0, p, V, k, rtol, atol, error_order):
-    """diffrax's `_select_initial_step` (PIDController with dt0=None) at t0 = 0."""
-    scale = atol + np.abs(y0) * rtol
-    d0 = _rms(y0 / scale)
-    d1 = _rms(f0 / scale)
-    small = d0 < 1e-5 or d1 < 1e-5
-    h0 = 1e-6 if small else 0.01 * (d0 / d1)
-    f1 = np.empty(N_STATES)
-    _rhs(y0 + h0 * f0, p, V, k, f1)
-    d2 = _rms((f1 - f0) / scale) / h0
-    max_d = max(d1, d2)
-    h1 = max(1e-6, h0 * 1e-3) if max_d <= 1e-15 else (0.01 / max_d) ** (1 / error_order)
-    return min(100 * h0, h1)
-
-
-@_jit
 def _out_of_bounds(y):
     for v in y:
         if not math.isfinite(v):
@@ -146,7 +132,7 @@ def _solve_lane(p, V, a_lower, b_error, c_mid, error_order, grid, t_final, t_cli
     yi = np.empty(N_STATES)
     fi = np.empty(N_STATES)
     tprev = 0.0
-    tnext = min(tprev + _initial_step(y, f, p, V, k_lane, rtol, atol, error_order), t_final)
+    tnext = min(tprev + DT0, t_final)
     steps = rejected = 0
     status = STATUS_OK
     # The steady amplitude, accumulated over the grid samples as they come: the first largest |psi|

@@ -15,8 +15,8 @@ terminating event on `model.out_of_bounds`:
   `diffrax.Dopri5` (`tableau`, `interpolation_cls.c_mid`), never retyped;
 * the step-size rule is `diffrax.PIDController`'s, with the coefficients of its defaults
   (read from an instance): scaled error norm RMS(err / (atol + rtol max(|y0|, |y1|))),
-  accept below 1, factor clip(safety err^(-icoeff/order), ...), the initial step of
-  `diffrax`'s `_select_initial_step` and the clipping of the last step to t1 of
+  accept below 1, factor clip(safety err^(-icoeff/order), ...), the first step `DT0` that
+  `diffeqsolve(..., dt0=None)` tries, and the clipping of the last step to t1 of
   `diffrax._integrate._clip_to_end`;
 * lanes that finish, reach the step limit or leave their bounds are frozen (masked) with
   the status codes of `STATUS_NAMES`.
@@ -60,6 +60,10 @@ if not (_N_STAGES == 7 and _B_SOL[-1] == 0.0 and _A[-1] == _B_SOL[:-1] and _C[-1
     raise ImportError("shimmy_jax's fused solver needs Dopri5's first-same-as-last tableau")
 
 STATUS_RUNNING = -1
+DT0 = 0.01
+"""The first step `diffrax.diffeqsolve` tries with `dt0=None` and a `PIDController`, s: it hands the
+controller its term wrapped (`WrapTerm`), for which `_select_initial_step` returns this fallback
+instead of its ODE estimate. The tests check that fused lanes take Diffrax's steps one for one."""
 
 
 class Carry(NamedTuple):
@@ -89,33 +93,23 @@ def _rms(x):
     return jnp.sqrt(jnp.mean(x * x, axis=0))
 
 
-def init(field, out_of_bounds, y0, t1, rtol, atol) -> Carry:
-    """The carry before the first step: diffrax's initial step size and first-same-as-last stage.
+def init(field, out_of_bounds, y0, t1) -> Carry:
+    """The carry before the first step: Diffrax's first step `DT0` and the first-same-as-last stage.
 
     Args:
         field: (t (lanes,), y (n, lanes)) -> dy/dt (n, lanes), the lanes' vector field.
         out_of_bounds: y (n, lanes) -> bool (lanes,).
         y0: initial states, (n_states, lanes).
         t1: final time, s (scalar).
-        rtol, atol: tolerances (scalars).
     """
     lanes = y0.shape[1]
     t0 = jnp.zeros(lanes, y0.dtype)
     f0 = field(t0, y0)
-    # diffrax's `_select_initial_step` with the RMS norm, lane by lane.
-    scale = atol + jnp.abs(y0) * rtol
-    d0, d1 = _rms(y0 / scale), _rms(f0 / scale)
-    small = (d0 < 1e-5) | (d1 < 1e-5)
-    h0 = jnp.where(small, 1e-6, 0.01 * (d0 / jnp.where(small, 1.0, d1)))
-    f1 = field(t0 + h0, y0 + h0 * f0)
-    d2 = _rms((f1 - f0) / scale) / h0
-    max_d = jnp.maximum(d1, d2)
-    h1 = jnp.where(max_d <= 1e-15, jnp.maximum(1e-6, h0 * 1e-3), (0.01 / max_d) ** (1 / _ERROR_ORDER))
-    dt0 = jnp.minimum(100 * h0, h1)
     zeros, izeros = jnp.zeros(lanes, y0.dtype), jnp.zeros(lanes, jnp.int32)
     status = jnp.where(out_of_bounds(y0), 3, STATUS_RUNNING).astype(jnp.int32)
-    return Carry(tprev=t0, tnext=jnp.minimum(t0 + dt0, t1), y=y0, f=f0, seg_t0=zeros,
-                 seg_t1=jnp.full(lanes, -jnp.inf, y0.dtype), coeffs=jnp.zeros((5, lanes), y0.dtype), sample=izeros, prev=zeros,
+    return Carry(tprev=t0, tnext=jnp.minimum(t0 + DT0, t1), y=y0, f=f0, seg_t0=zeros,
+                 seg_t1=jnp.full(lanes, -jnp.inf, y0.dtype), coeffs=jnp.zeros((5, lanes), y0.dtype), sample=izeros,
+                 prev=zeros,
                  best_a=zeros, best_b=zeros, best_c=zeros, best_k=izeros, need_c=jnp.zeros(lanes, bool),
                  sum_sq=zeros, steps=izeros, rejected=izeros, status=status)
 

@@ -82,14 +82,15 @@ class FusedPlan:
     def __init__(self, model, mode, runway, params_axis, block, devices):
         self.model, self.mode, self.runway, self.params_axis = model, mode, runway, params_axis
         self.block, self.devices, self.n_dev = block, list(devices), len(devices)
+        self._starts = None
         self.mesh = Mesh(np.asarray(self.devices), ("lanes",))
         self.lanes = NamedSharding(self.mesh, PartitionSpec("lanes"))
         self.rows = NamedSharding(self.mesh, PartitionSpec(None, "lanes"))
         self.replicated = NamedSharding(self.mesh, PartitionSpec())
 
     # ----- the per-device program -----------------------------------------------------------------
-    def _device_fn(self, carry, runway, params, V, r_index, active, reset, seed, ts, n_samples, t1, t1f, psi0, rtol,
-                   atol, max_steps, max_iters):
+    def _device_fn(self, carry, runway, params, V, r_index, y0, eq, active, reset, seed, ts, n_samples, t1, t1f,
+                   rtol, atol, max_steps, max_iters):
         model, i = self.model, self.model.index(self.model.angle)
         lane_rw, rw_axis, build = _lane_runway(self.mode, runway, r_index, seed)
         vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, build(w))),
@@ -99,10 +100,7 @@ class FusedPlan:
             return vf(t, y, params, V, lane_rw)
 
         oob = jax.vmap(model.out_of_bounds, in_axes=1)
-        y0 = jax.vmap(lambda p, v: model.initial_state(p, v, psi0), in_axes=(self.params_axis, 0), out_axes=1)(
-            params, V)
-        eq = jax.vmap(lambda p, v: model.equilibrium(p, v)[i], in_axes=(self.params_axis, 0))(params, V)
-        fresh = _fused.init(field, oob, y0, t1, rtol, atol)
+        fresh = _fused.init(field, oob, y0.T, t1)
         fresh = fresh._replace(status=jnp.where(active, fresh.status, _IDLE))
         carry = jax.tree_util.tree_map(lambda old, new: jnp.where(reset[0], new, old), carry, fresh)
         carry = _fused.segment(field, oob, carry, t1, t1f, ts, n_samples, eq, i, rtol, atol, max_steps, max_iters)
@@ -116,24 +114,36 @@ class FusedPlan:
                                             carry_shapes)
         p_spec = jax.tree_util.tree_map(lambda _: rep if self.params_axis is None else lane, params)
         rw_spec = jax.tree_util.tree_map(lambda _: rep, runway)
-        ins = (carry_spec, rw_spec, p_spec, lane, lane, lane, lane) + (rep,) * 10
+        ins = (carry_spec, rw_spec, p_spec, lane, lane, lane, lane, lane, lane) + (rep,) * 9
         outs = (carry_spec, {f: lane for f in FIELDS}, lane)
         return ins, outs
 
-    def carry_shapes(self, params_block, V_block, scalars):
+    def starts(self, params, V, psi0):
+        """Each lane's initial state (lanes, n_states) and the angle's equilibrium (lanes,), on the host.
+
+        Solved outside the segment program (equilibria may need a nonlinear solve, e.g. `thota7`'s
+        strut bending), once per block.
+        """
+        if self._starts is None:
+            model, i = self.model, self.model.index(self.model.angle)
+            self._starts = jax.jit(jax.vmap(
+                lambda p, v, psi0: (model.initial_state(p, v, psi0), model.equilibrium(p, v)[i]),
+                in_axes=(self.params_axis, 0, None)))
+        y0, eq = self._starts(params, V, psi0)
+        return np.asarray(y0), np.asarray(eq)
+
+    def carry_shapes(self, params_block, V_block, y0_block, scalars):
         """Shapes of one device's loop state (for a block), from tracing `_fused.init`."""
-        def one(params, V, r_index, seed, ts, n_samples, t1, t1f, psi0, rtol, atol):
+        def one(params, V, r_index, y0, seed, t1):
             model = self.model
             lane_rw, rw_axis, build = _lane_runway(self.mode, self.runway, r_index, seed)
             vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, build(w))),
                           in_axes=(0, 1, self.params_axis, 0, rw_axis), out_axes=1)
-            y0 = jax.vmap(lambda p, v: model.initial_state(p, v, psi0), in_axes=(self.params_axis, 0),
-                          out_axes=1)(params, V)
             return _fused.init(lambda t, y: vf(t, y, params, V, lane_rw), jax.vmap(model.out_of_bounds, in_axes=1),
-                               y0, t1, rtol, atol)
+                               y0.T, t1)
 
         r = jnp.zeros(V_block.shape, jnp.uint32)
-        return jax.eval_shape(one, params_block, V_block, r, *scalars[:8])
+        return jax.eval_shape(one, params_block, V_block, r, y0_block, scalars[0], scalars[3])
 
     def compile(self, carry, params, inputs, scalars):
         """AOT-compiles the segment program for these global arguments; returns (executable, seconds)."""
@@ -146,7 +156,7 @@ class FusedPlan:
 
 
 def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, n_lanes: int, todo_blocks: list[int],
-              scalars: tuple, on_block: Callable, stop: Callable[[], bool] | None = None) -> float:
+              scalars: tuple, psi0: float, on_block: Callable, stop: Callable[[], bool] | None = None) -> float:
     """Solves `todo_blocks` (block indices, in order) on the plan's devices, one block per device at a time.
 
     Args:
@@ -155,7 +165,8 @@ def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, n_
         lane_inputs: block index -> host arrays (params, V, r_index) of its `block` lanes.
         n_lanes: lanes of the sweep (lanes of a block past it are padding, still solved).
         todo_blocks: the blocks to solve.
-        scalars: host scalars (seed, padded ts, number of samples, t1, t1 floor, psi0, rtol, atol, max_steps).
+        scalars: host scalars (seed, padded ts, number of samples, t1, t1 floor, rtol, atol, max_steps).
+        psi0: the initial displacement of the angle, rad.
         on_block: called as on_block(block index, {field: host array of `block` lanes}) as each finishes.
         stop: polled between segments; True ends the run early (finished blocks were reported).
 
@@ -176,8 +187,10 @@ def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, n_
         slot[d] = b
         reset[d] = True
         params, V, r = lane_inputs(queue_first if b is None else b)
+        y0, eq = plan.starts(params if plan.params_axis == 0 else jax.tree_util.tree_map(lambda a: a[0], params),
+                             V, psi0)
         active = np.full(B, b is not None)
-        parts = (params, V, r, active)
+        parts = (params, V, r, y0, eq, active)
         if host is None:
             host = [jax.tree_util.tree_map(lambda a: np.concatenate([a] * n_dev), x) for x in parts]
         for j, x in enumerate(parts):
@@ -204,7 +217,7 @@ def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, n_
 
     params_g, inputs_g = global_inputs()
     params_block = jax.tree_util.tree_map(lambda a: a[0] if plan.params_axis is None else a[:B], host[0])
-    shapes = plan.carry_shapes(params_block, host[1][:B], scalars)
+    shapes = plan.carry_shapes(params_block, host[1][:B], host[3][:B], scalars)
     carry = jax.tree_util.tree_map(
         lambda s: put(np.zeros(s.shape[:-1] + (s.shape[-1] * n_dev,), s.dtype),
                       plan.rows if len(s.shape) == 2 else plan.lanes), shapes)

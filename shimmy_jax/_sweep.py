@@ -614,7 +614,8 @@ def sweep(
     # Lock-step lanes share a step within fixed blocks that do not depend on the chunking or the
     # devices; a chunk is a whole number of blocks per device, solved one block per device at a time.
     if lockstep_block is not None and strategy != "lockstep":
-        raise ArgumentError("lockstep_block", lockstep_block, f"None with strategy '{strategy}' (its lanes share no step)")
+        raise ArgumentError("lockstep_block", lockstep_block,
+                            f"None with strategy '{strategy}' (its lanes share no step)")
     if block is not None and strategy != "fused":
         raise ArgumentError("block", block, f"None with strategy '{strategy}' (the fused strategy's block)")
     if strategy == "lockstep":
@@ -850,9 +851,8 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
     padded = np.full(_bucket(ts.size, 16), np.inf)
     padded[:ts.size] = ts
     host_scalars = (np.uint32(seed), padded, np.int32(ts.size), np.float64(ts[-1]),
-                    np.float64(_fused.t1_floor(ts[-1])), np.float64(psi0), np.float64(rtol), np.float64(atol),
-                    np.int32(max_steps))
-    return _lanes.run_fused(plan, compiled_for, lane_inputs, n_lanes, blocks, host_scalars, on_block)
+                    np.float64(_fused.t1_floor(ts[-1])), np.float64(rtol), np.float64(atol), np.int32(max_steps))
+    return _lanes.run_fused(plan, compiled_for, lane_inputs, n_lanes, blocks, host_scalars, psi0, on_block)
 
 
 def _bucket(n: int, smallest: int) -> int:
