@@ -14,8 +14,9 @@ import numpy as np
 
 from ._errors import ArgumentError, ParameterError
 
-__all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax", "load_model_and_params", "prepare_out", "atomic_path",
-           "write_text", "dumps_json", "write_json", "finite_or_none", "check_memory", "translate_errors"]
+__all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax",
+           "load_model_and_params", "prepare_out", "atomic_path", "write_text", "dumps_json", "write_json",
+           "finite_or_none", "check_memory", "translate_errors"]
 
 
 # ----- shared options ----------------------------------------------------------------------
@@ -194,8 +195,8 @@ def translate_errors(flags: dict[str, str], speed_flag: str | None = None):
             raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
         if speed_flag and exc.key == "V":
             value = exc.value * 3.6 if isinstance(exc.value, (int, float)) else exc.value
-            raise ArgumentError(speed_flag, value, exc.accepted.replace("(unit m/s)", "(m/s; the option is in km/h = 3.6 x m/s)"),
-                                exc.reason) from None
+            accepted = exc.accepted.replace("(unit m/s)", "(m/s; the option is in km/h = 3.6 x m/s)")
+            raise ArgumentError(speed_flag, value, accepted, exc.reason) from None
         raise
 
 

@@ -164,6 +164,11 @@ def _cmd_sweep(args) -> int:
             locked = "lock" in (exc.reason or "")  # --force never takes over a running sweep
             raise ArgumentError("--out", args.out, exc.accepted + ("" if locked else "; or add --force to start over"),
                                 exc.reason) from None
+        flags = {"t_final": "--t-final", "window": "--window", "psi0": "--psi0", "rtol": "--rtol", "atol": "--atol",
+                 "chunk_size": "--chunk-size", "seed": "--seed", "realisations": "--realisations",
+                 "speeds": "--v-min/--v-max"}
+        if exc.key in flags:
+            raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
         raise
 
     with (out / "amplitudes.csv").open("w", newline="", encoding="utf-8") as fh:

@@ -71,6 +71,7 @@ the lock-step standard sweep ran in 9.1 s in blocks of 250 lanes against 10.6 s 
 (docs/performance.md): lanes of nearby speeds share a block, and a lock-step block then takes fewer
 steps; a fused block runs until its slowest lane; on a GPU wide blocks fill the device."""
 FORMAT_VERSION = 3
+_MAX_STEPS = 2**31 - 1  # steps are counted in int32
 
 
 # ----- the jitted chunk solves ----------------------------------------------------------------------
@@ -601,7 +602,13 @@ def sweep(
         # A lane of the standard case needs about 5000 steps per simulated second at rtol 1e-6; a
         # lock-step chunk of fast lanes on the rough runway about 10000. The limit costs no memory.
         max_steps = int(max(4096, math.ceil(25_000 * t_final * max(1.0, (1e-6 / float(rtol)) ** 0.2))))
-    max_steps = _check_int("max_steps", max_steps, 1)
+        if max_steps > _MAX_STEPS:
+            raise ArgumentError("t_final", t_final, f"a run of at most {_MAX_STEPS / 25_000:.4g} s at rtol {rtol:g}",
+                                f"estimated up to {max_steps:.3g} solver steps per run (25000 per simulated "
+                                f"second), more than one run can count ({_MAX_STEPS})")
+    max_steps = _check_int("max_steps", max_steps, 1, f"an integer 1 <= max_steps <= {_MAX_STEPS}")
+    if max_steps > _MAX_STEPS:
+        raise ArgumentError("max_steps", max_steps, f"an integer 1 <= max_steps <= {_MAX_STEPS}")
 
     devices = list(jax.devices() if devices is None else devices)
     n_dev = len(devices)

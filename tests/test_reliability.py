@@ -150,3 +150,23 @@ def test_lockstep_default_blocks_bit_identical_across_chunk_sizes():
     assert np.all(one.status == 0)
     np.testing.assert_array_equal(both.amplitude_rad, one.amplitude_rad)
     np.testing.assert_array_equal(both.num_steps, one.num_steps)
+
+
+def test_absurd_run_length_refused_up_front_with_the_estimate(tmp_path, capsys, monkeypatch):
+    """t_final = 1e12 s needs 2.5e16 steps per run: refused before anything is compiled or solved."""
+    from shimmy_jax import _lanes
+    from shimmy_jax.cli import main
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("a sweep was started")
+
+    monkeypatch.setattr(_lanes, "run_fused", no_solve)
+    with pytest.raises(sj.ArgumentError, match=r"t_final.*2\.5e\+16 solver steps"):
+        sj.sweep(**_args(None, t_final=1e12, window=1.0))
+    with pytest.raises(sj.ArgumentError, match="max_steps"):
+        sj.sweep(**_args(None, max_steps=2**40))
+    assert main(["sweep", "--t-final", "1e12", "--n-v", "2", "--v-min", "10", "--v-max", "20", "--no-progress",
+                 "--no-cache", "--out", str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "--t-final = 1000000000000.0 is not accepted" in err and "steps per run" in err
+    assert not (tmp_path / "o" / "chunks").exists()
