@@ -9,11 +9,13 @@ from ._cli_common import (
     add_devices_option,
     add_model_options,
     add_out_options,
+    atomic_path,
     dumps_json,
     load_model_and_params,
     prepare_out,
     sweep_devices,
     write_json,
+    write_text,
 )
 from ._errors import ArgumentError
 from ._params import parse_number
@@ -171,7 +173,7 @@ def _cmd_sweep(args) -> int:
             raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
         raise
 
-    with (out / "amplitudes.csv").open("w", newline="", encoding="utf-8") as fh:
+    with atomic_path(out / "amplitudes.csv") as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow(["speed [m/s]", "speed [km/h]", "realisation", "amplitude [rad]", "smooth amplitude [rad]",
                     "status", "t_end [s]", "steps"])
@@ -185,8 +187,9 @@ def _cmd_sweep(args) -> int:
                 settings=result.settings,
                 failures=[{"index": list(i), "status": s, "t_end_s": t} for i, s, t in result.failures()])
     write_json(out / "sweep.json", full)
-    save_figure(plot_amplitude_vs_speed(result), out / "amplitude_vs_speed.png")
-    params.write_toml(out / "params.toml")
+    with atomic_path(out / "amplitude_vs_speed.png") as tmp:
+        save_figure(plot_amplitude_vs_speed(result), tmp)
+    write_text(out / "params.toml", params.to_toml())
     if args.json:
         sys.stdout.write(dumps_json(data) + "\n")
     else:
