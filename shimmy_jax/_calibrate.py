@@ -83,6 +83,9 @@ def _case_from(obj: Mapping, i: int, model: GearModel, source: str) -> Calibrati
         if k not in known:
             raise ParameterError(k, obj[k], f"one of: {', '.join(sorted(known))}", f"unknown key in {where}")
     overrides = dict(obj.get("set", {}))
+    for k, v in overrides.items():  # a case is one gear: one number per key
+        if isinstance(v, (list, tuple, dict)):
+            raise ParameterError(k, v, "a single number (SI): a calibration case is one parameter set", where)
     try:
         model.Params.validate_mapping(overrides)
     except ParameterError as exc:

@@ -5,14 +5,12 @@ from __future__ import annotations
 import sys
 import time
 
-from ._errors import ArgumentError
+from ._cli_common import prepare_out
 
 __all__ = ["register"]
 
 
 def _cmd_reproduce(args) -> int:
-    from pathlib import Path
-
     from tqdm import tqdm
 
     from . import studies
@@ -20,13 +18,7 @@ def _cmd_reproduce(args) -> int:
 
     names = studies.available() if not args.only else [n.strip() for n in args.only.split(",") if n.strip()]
     mods = [studies.get(n) for n in names]
-    out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ArgumentError("--out", args.out, "a directory (this path is a file)")
-    if (out / "report.md").exists() and not args.force:
-        raise ArgumentError("--out", args.out, "a directory without an earlier report, or add --force",
-                            "would overwrite report.md and the figures")
-    out.mkdir(parents=True, exist_ok=True)
+    out = prepare_out(args.out, ["report.md"], args.force)  # writable, not a file, no earlier report
     results = []
     t0 = time.perf_counter()
     bar = tqdm(mods, desc="studies", unit="study", file=sys.stderr, disable=args.no_progress)

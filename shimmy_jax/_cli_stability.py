@@ -197,6 +197,14 @@ def _cmd_stability_map(args) -> int:
     print(f"stability map {args.x} x {args.y} ({nx} x {ny}): unstable on {unstable:.1%} of the grid, "
           f"largest real part {summary['max_real_part']:.6g} 1/s, run {smap.run_s:.3g} s "
           f"(compile {smap.compile_s:.3g} s); wrote {out}/")
+    bad = int(np.sum(~np.isfinite(smap.max_real_part)))
+    if bad:
+        every = bad == smap.max_real_part.size
+        print(f"shimmy-jax stability-map: {'error: every grid point' if every else 'warning: some grid points'} "
+              f"gave non-finite eigenvalues: {bad} of {smap.max_real_part.size} (their rows in "
+              f"{out / 'stability_map.csv'})", file=sys.stderr)
+        if every:
+            return 1
     return 0
 
 

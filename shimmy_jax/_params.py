@@ -14,6 +14,8 @@ classes work inside `jit`, `vmap` and `grad`.
 from __future__ import annotations
 
 import difflib
+import os
+import tempfile
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
@@ -316,8 +318,17 @@ class Parameters(eqx.Module):
         return "\n".join(lines) + "\n"
 
     def write_toml(self, path: str | Path) -> None:
-        """Writes `to_toml()` to `path`."""
-        Path(path).write_text(self.to_toml(), encoding="utf-8")
+        """Writes `to_toml()` to `path` atomically (a temporary file next to it, then renamed)."""
+        path = Path(path)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                fh.write(self.to_toml())
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, path)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
 
     # ----- command-line overrides -------------------------------------------------------
     @classmethod

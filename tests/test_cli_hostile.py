@@ -230,3 +230,21 @@ def test_presets_inside_ranges():
 def test_variant_only_for_nlg5(capsys):
     _one_line_error(main(["params", "--model", "somieski", "--variant", "printed"]), capsys.readouterr().err,
                     "--variant")
+
+
+def test_calibrate_targets_with_an_array_override_refused_up_front(tmp_path, capsys):
+    """A calibration case is one gear: `set = { M_s = [750, 800] }` is refused naming the key and the file."""
+    targets = tmp_path / "t.toml"
+    targets.write_text('[[case]]\nname = "x"\nset = { M_s = [750.0, 800.0] }\ncritical_speeds_kmh = [[40.0, 200.0]]\n'
+                       '[free]\nK_psi = [1e4, 1e5]\n', encoding="utf-8")
+    assert main(["calibrate", "--targets", str(targets), "--out", str(tmp_path / "o"), "--no-cache"]) == 2
+    err = capsys.readouterr().err
+    assert "M_s = [750.0, 800.0] is not accepted" in err and str(targets) in err
+    assert not (tmp_path / "o").exists()
+
+
+def test_reproduce_refuses_an_output_path_under_a_file(tmp_path, capsys):
+    """reproduce checks its output directory like every other command, before any study runs."""
+    (tmp_path / "file").write_text("x", encoding="utf-8")
+    assert main(["reproduce", "--quick", "--out", str(tmp_path / "file" / "sub"), "--no-progress", "--no-cache"]) == 2
+    assert "--out" in capsys.readouterr().err
