@@ -155,25 +155,24 @@ class FusedPlan:
         return compiled, time.perf_counter() - t0
 
 
-def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, n_lanes: int, todo_blocks: list[int],
-              scalars: tuple, psi0: float, on_block: Callable, stop: Callable[[], bool] | None = None) -> float:
+def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, todo_blocks: list[int], scalars: tuple,
+              psi0: float, on_block: Callable) -> float:
     """Solves `todo_blocks` (block indices, in order) on the plan's devices, one block per device at a time.
 
     Args:
         plan: the `FusedPlan`.
         compiled_for: (carry, params, inputs, scalars) -> (executable, compile seconds), cached by the caller.
-        lane_inputs: block index -> host arrays (params, V, r_index) of its `block` lanes.
-        n_lanes: lanes of the sweep (lanes of a block past it are padding, still solved).
+        lane_inputs: block index -> host arrays (params, V, r_index) of its `block` lanes (a last,
+            partial block padded by the caller).
         todo_blocks: the blocks to solve.
         scalars: host scalars (seed, padded ts, number of samples, t1, t1 floor, rtol, atol, max_steps).
         psi0: the initial displacement of the angle, rad.
         on_block: called as on_block(block index, {field: host array of `block` lanes}) as each finishes.
-        stop: polled between segments; True ends the run early (finished blocks were reported).
+        An interrupt (KeyboardInterrupt) arrives between segments: blocks reported so far stay reported.
 
     Returns:
         The compile time, s (0 when the executable came from the cache).
     """
-    del n_lanes
     B, n_dev = plan.block, plan.n_dev
     queue = list(todo_blocks)
     if not queue:
@@ -226,8 +225,6 @@ def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, n_
     compiled, compile_s = compiled_for(carry, params_g, (*inputs_g, put(reset, plan.lanes)),
                                        (*rep, np.int32(iters)))
     while any(s is not None for s in slot):
-        if stop is not None and stop():
-            break
         t0 = time.perf_counter()
         carry, res, done = compiled(carry, plan.runway, params_g, *inputs_g, put(reset, plan.lanes), *rep,
                                     np.int32(iters))

@@ -859,7 +859,7 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
     padded[:ts.size] = ts
     host_scalars = (np.uint32(seed), padded, np.int32(ts.size), np.float64(ts[-1]),
                     np.float64(_fused.t1_floor(ts[-1])), np.float64(rtol), np.float64(atol), np.int32(max_steps))
-    return _lanes.run_fused(plan, compiled_for, lane_inputs, n_lanes, blocks, host_scalars, psi0, on_block)
+    return _lanes.run_fused(plan, compiled_for, lane_inputs, blocks, host_scalars, psi0, on_block)
 
 
 def _bucket(n: int, smallest: int) -> int:
