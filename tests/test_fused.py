@@ -295,7 +295,9 @@ def test_cli_fused_sweep_interrupted_then_resumed(tmp_path):
     env.pop("XLA_FLAGS", None)
     log = tmp_path / "stderr.txt"
     with log.open("w") as err:
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err)
+        # SIGINT at its default in the child even where this test runs with it ignored (a background job).
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err,
+                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         deadline = time.monotonic() + 240
         while not list((out / "chunks").glob("chunk_*.npz")):

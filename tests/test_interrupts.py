@@ -44,14 +44,20 @@ def test_step_limit_exact_across_segments(standard_params, monkeypatch):
 @pytest.mark.parametrize("sig,rc,word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_long_simulate_stops_within_seconds(tmp_path, sig, rc, word):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
+    # SIGINT at its default in the child even where this test runs with it ignored (a background job).
     proc = subprocess.Popen([sys.executable, "-m", "shimmy_jax", "simulate", "--t-final", "1e4", "--dt-save", "10",
                              "--out", str(tmp_path / "o")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
-    time.sleep(25)  # import, compile, and well into the solve
-    assert proc.poll() is None
-    t0 = time.monotonic()
-    proc.send_signal(sig)
-    _, err = proc.communicate(timeout=30)
-    assert time.monotonic() - t0 < 2.5
+                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        time.sleep(25)  # import, compile, and well into the solve
+        assert proc.poll() is None
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=30)
+        assert time.monotonic() - t0 < 2.5
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
     assert proc.returncode == rc and word in err and "Traceback" not in err
     assert not (tmp_path / "o" / "summary.json").exists()

@@ -164,15 +164,15 @@ def test_wavenumbers_lie_in_their_bins_and_carry_the_bins_variance():
 def test_wavenumbers_follow_the_psd_inside_their_bins():
     """Kolmogorov-Smirnov against the CDF of the PSD-proportional density (quadrature here): wide
     bins (4 harmonics, 6.7:1 each), where the density changes 14:1 to 44:1 across the upper three and
-    a uniform or log-uniform draw is rejected, and the default 128 bins pooled (each draw mapped through its
-    bin's CDF). The phases are independent of the wavenumbers (correlation within 4 / sqrt(n))."""
+    a uniform or log-uniform draw is rejected, and the default 128 bins pooled (each draw mapped through
+    its bin's CDF). The phases are independent of the wavenumbers (correlation within 4 / sqrt(n))."""
     keys = jax.random.split(jax.random.key(8), 2000)
     wide = sj.RoughRunway(n_harmonics=4)
     om = np.asarray(jax.vmap(wide.wavenumbers)(keys))
     edges = BAND[0] * (BAND[1] / BAND[0]) ** (np.arange(5) / 4)
     for k, (lo, hi) in enumerate(zip(edges[:-1], edges[1:])):
         x = om[:, k]
-        assert scipy.stats.kstest(x, lambda w: _bin_cdf(w, lo, hi)).pvalue > 1e-3, k
+        assert scipy.stats.kstest(x, lambda w, lo=lo, hi=hi: _bin_cdf(w, lo, hi)).pvalue > 1e-3, k
         if k >= 1:  # bin 0 (0.013-0.084 rad/m) lies below alpha_r: the density changes only 1.4:1 there
             assert scipy.stats.kstest(x, "uniform", args=(lo, hi - lo)).pvalue < 1e-6, k
             assert scipy.stats.kstest(np.log(x), "uniform", args=(np.log(lo), np.log(hi / lo))).pvalue < 1e-6, k

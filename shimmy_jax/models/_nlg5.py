@@ -77,7 +77,8 @@ class NLG5Params(Parameters):
         "F_z0": ParamInfo(4700.0, "N", "positive", "nominal tire load", 1.0, 1e+07),
         "F_z": ParamInfo(10000.0, "N", "nonnegative", "static vertical load (Table 1: 8000-12000)", 0.0, 1e+07),
         "I_p": ParamInfo(1.0, "kg m^2", "positive", "polar moment of inertia of the wheel (assumed)", 0.0001, 10000.0),
-        "n": ParamInfo(0.1, "m", "positive", "second part of the tire-force lever arm in (5) (assumed = e)", 0.0001, 2.0),
+        "n": ParamInfo(0.1, "m", "positive", "second part of the tire-force lever arm in (5) (assumed = e)",
+            0.0001, 2.0),
     }
 
     M_s: Array
