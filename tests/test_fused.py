@@ -278,6 +278,12 @@ def test_cli_force_refused_while_locked_then_recomputes(tmp_path, capsys):
 
 
 # ----- 6. SIGINT ---------------------------------------------------------------------------------------
+# `python -m shimmy_jax ...` with SIGINT raising KeyboardInterrupt even where this test runs with it
+# ignored (a background job without job control hands its children SIGINT ignored).
+WITH_SIGINT = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+               "runpy.run_module('shimmy_jax', run_name='__main__', alter_sys=True)")
+
+
 @pytest.mark.slow
 def test_cli_fused_sweep_interrupted_then_resumed(tmp_path):
     """SIGINT once the first chunks are on disk: exit 130 within 3 s, one line saying how many chunks
@@ -289,15 +295,13 @@ def test_cli_fused_sweep_interrupted_then_resumed(tmp_path):
     block; two devices, one per core, finish them two at a time.)"""
     out = tmp_path / "s"
     n_v, t_final, window = 2000, 3.0, 1.0
-    cmd = [sys.executable, "-m", "shimmy_jax", "sweep", "--n-v", str(n_v), "--t-final", str(t_final), "--window",
+    cmd = [sys.executable, "-c", WITH_SIGINT, "sweep", "--n-v", str(n_v), "--t-final", str(t_final), "--window",
            str(window), "--chunk-size", "16", "--out", str(out), "--no-progress", "--no-cache"]
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("XLA_FLAGS", None)
     log = tmp_path / "stderr.txt"
     with log.open("w") as err:
-        # SIGINT at its default in the child even where this test runs with it ignored (a background job).
-        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err,
-                                preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+        proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=err)
     try:
         deadline = time.monotonic() + 240
         while not list((out / "chunks").glob("chunk_*.npz")):

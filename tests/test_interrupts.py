@@ -40,14 +40,19 @@ def test_step_limit_exact_across_segments(standard_params, monkeypatch):
     assert run.status == "max_steps" and run.num_steps == 1000
 
 
+# `python -m shimmy_jax ...` with SIGINT raising KeyboardInterrupt even where this test runs with it
+# ignored (a background job without job control hands its children SIGINT ignored).
+WITH_SIGINT = ("import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+               "runpy.run_module('shimmy_jax', run_name='__main__', alter_sys=True)")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig,rc,word", [(signal.SIGINT, 130, "interrupted"), (signal.SIGTERM, 143, "terminated")])
 def test_long_simulate_stops_within_seconds(tmp_path, sig, rc, word):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
-    # SIGINT at its default in the child even where this test runs with it ignored (a background job).
-    proc = subprocess.Popen([sys.executable, "-m", "shimmy_jax", "simulate", "--t-final", "1e4", "--dt-save", "10",
+    proc = subprocess.Popen([sys.executable, "-c", WITH_SIGINT, "simulate", "--t-final", "1e4", "--dt-save", "10",
                              "--out", str(tmp_path / "o")], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+                            text=True)
     try:
         time.sleep(25)  # import, compile, and well into the solve
         assert proc.poll() is None
