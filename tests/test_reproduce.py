@@ -2,10 +2,13 @@
 
 import json
 
+import pytest
+
 from shimmy_jax import studies
 from shimmy_jax.cli import main
 
 
+@pytest.mark.slow  # about 100 s here: the default run stays under 10 minutes; .ci/run runs it with the slow set
 def test_reproduce_quick_writes_report_and_figures(tmp_path, capsys):
     out = tmp_path / "results"
     assert main(["reproduce", "--quick", "--out", str(out), "--no-progress"]) == 0
