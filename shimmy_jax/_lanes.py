@@ -57,7 +57,7 @@ def _identity(x):
     return x
 
 
-def _lane_runway(mode, runway, r_index, seed):
+def lane_runway(mode, runway, r_index, seed):
     """Each lane's runway: (per-lane data, its vmap axis, a function building the runway from it)."""
     if mode == "random":  # the harmonic sum itself, realised per lane from its key
         keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(seed), r))(r_index)
@@ -92,7 +92,7 @@ class FusedPlan:
     def _device_fn(self, carry, runway, params, V, r_index, y0, eq, active, reset, seed, ts, n_samples, t1, t1f,
                    rtol, atol, max_steps, max_iters):
         model, i = self.model, self.model.index(self.model.angle)
-        lane_rw, rw_axis, build = _lane_runway(self.mode, runway, r_index, seed)
+        lane_rw, rw_axis, build = lane_runway(self.mode, runway, r_index, seed)
         vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, build(w))),
                       in_axes=(0, 1, self.params_axis, 0, rw_axis), out_axes=1)
 
@@ -136,7 +136,7 @@ class FusedPlan:
         """Shapes of one device's loop state (for a block), from tracing `_fused.init`."""
         def one(params, V, r_index, y0, seed, t1):
             model = self.model
-            lane_rw, rw_axis, build = _lane_runway(self.mode, self.runway, r_index, seed)
+            lane_rw, rw_axis, build = lane_runway(self.mode, self.runway, r_index, seed)
             vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, build(w))),
                           in_axes=(0, 1, self.params_axis, 0, rw_axis), out_axes=1)
             return _fused.init(lambda t, y: vf(t, y, params, V, lane_rw), jax.vmap(model.out_of_bounds, in_axes=1),

@@ -190,21 +190,7 @@ def _chunk_lockstep(model, params, params_axis, V, runway, runway_axis, build, t
 def _block_solve(model, strategy, runway_mode, runway, params_axis, params, V, r_index, seed, ts, psi0, rtol, atol,
                  max_steps):
     """The solve of one block of lanes (lock-step: one shared step; vmap: independent lanes)."""
-    def same(rw):
-        return rw
-
-    build = same
-    if runway_mode == "random":  # the harmonic sum itself, realised per lane from its key
-        keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(seed), r))(r_index)
-        lane_runway, axis = jax.vmap(runway.realise)(keys), 0
-    elif runway_mode == "tabulated":  # all realisations' tables, shared; each lane reads its row
-
-        def build(data):
-            return data[0].select(data[1])
-
-        lane_runway, axis = (runway, r_index), (None, 0)
-    else:
-        lane_runway, axis = runway, None
+    lane_runway, axis, build = _lanes.lane_runway(runway_mode, runway, r_index, seed)
     fn = _chunk_lockstep if strategy == "lockstep" else _chunk_vmap
     return fn(model, params, params_axis, V, lane_runway, axis, build, ts, psi0, rtol, atol, max_steps)
 
@@ -365,7 +351,7 @@ def _param_fingerprint(params: Parameters) -> dict:
 
 
 # ----- chunk files ------------------------------------------------------------------------------------
-_FIELDS = ("amplitude", "smooth_amplitude", "status", "t_end", "num_steps", "num_rejected")
+_FIELDS = _lanes.FIELDS
 
 
 def _write_atomic(path: Path, write) -> None:
@@ -532,7 +518,8 @@ def sweep(
             the tolerance, so it is part of the sweep's settings.
         block: lanes solved together in one fused loop with the fused strategy: consecutive lanes
             in fixed blocks of this many (the last one padded), one block per device at a time.
-            Default: equal blocks of at most `DEFAULT_CHUNK` for the backend. Lanes never share a
+            Default: `DEFAULT_CHUNK` lanes for the backend, or the power of two at or above the
+            lane count for smaller sweeps (so that similar sweeps share one compiled program). Lanes never share a
             step, but the block is part of the settings (results are bit-identical for a block in
             any chunk size and on any number of devices).
         out_dir: directory for finished chunks; a sweep with the same settings resumes from
