@@ -7,6 +7,7 @@ import sys
 
 import numpy as np
 
+from . import _interrupts
 from ._cli_common import (
     add_model_options,
     add_out_options,
@@ -111,7 +112,7 @@ def _cycle_sensitivity(model, params, speed):
     t0 = time.perf_counter()
     f.lower(params).compile()
     t1 = time.perf_counter()
-    a, g = jax.block_until_ready(f(params))
+    a, g = _interrupts.call(f, params)
     t2 = time.perf_counter()
     if not np.isfinite(float(a)):
         raise ArgumentError("--speed-kmh", speed * 3.6, "a speed with a shimmy limit cycle (--measure cycle)",

@@ -36,6 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from . import _interrupts
 from ._errors import ArgumentError
 from ._jit import compiled_for
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
@@ -294,7 +295,7 @@ def amplitude_gradients(params: Parameters | None = None, speeds=(30.0,), *, mod
     compiled, compile_s = compiled_for(_batch_values_and_grads, *args)
     t1 = time.perf_counter()
     t0 = t1 - compile_s
-    a, da, s = jax.block_until_ready(compiled(*args))
+    a, da, s = _interrupts.call(compiled, *args)
     t2 = time.perf_counter()
     a, da, s = np.asarray(a), np.asarray(da), np.asarray(s)
     da = np.where(np.isfinite(a)[..., None], da, np.nan)

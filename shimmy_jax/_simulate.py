@@ -23,11 +23,11 @@ from typing import NamedTuple
 
 import diffrax
 import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, Int
 
+from . import _interrupts
 from ._errors import ArgumentError, SolverFailure
 from ._jit import compiled_for
 from ._params import Parameters, check_arg
@@ -271,7 +271,7 @@ def _solve_segmented(model, params, V, runway, y_init, grid, rtol, atol, max_ste
         args = (model, params, jnp.asarray(V), runway, y, jnp.asarray(ts), jnp.asarray(t1), carry)
         compiled, c = compiled_for(_segment_jit, *args, **kw, max_steps=seg)
         compile_s += c
-        out = jax.block_until_ready(compiled(*args, **kw, max_steps=seg))
+        out = _interrupts.call(compiled, *args, **kw, max_steps=seg)
         saved, y, t_end_j, code, carry, n_s, n_a, n_r = out
         t_end = float(t_end_j)
         steps, accepted, rejected = steps + int(n_s), accepted + int(n_a), rejected + int(n_r)

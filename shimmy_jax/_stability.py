@@ -43,6 +43,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Complex, Float, Int
 
+from . import _interrupts
 from ._errors import ArgumentError
 from ._jit import compiled_for
 from ._params import G_STANDARD, Parameters, check_arg
@@ -516,7 +517,7 @@ def critical_speeds(
     compiled, compile_s = compiled_for(_critical_batch, *args)
     t1 = time.perf_counter()
     t0 = t1 - compile_s
-    c, f, d = jax.block_until_ready(compiled(*args))
+    c, f, d = _interrupts.call(compiled, *args)
     t2 = time.perf_counter()
 
     def shaped(x):
@@ -768,7 +769,7 @@ def stability_map(
     compiled, compile_s = compiled_for(_map_core, model, flat, Vj)
     t1 = time.perf_counter()
     t0 = t1 - compile_s
-    re, dom = jax.block_until_ready(compiled(model, flat, Vj))
+    re, dom = _interrupts.call(compiled, model, flat, Vj)
     re, dom = re[:n], dom[:n]
     t2 = time.perf_counter()
     unit = lambda n: "m/s" if n == SPEED else params.INFO[n].unit  # noqa: E731

@@ -49,7 +49,7 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from tqdm.auto import tqdm
 
-from . import _fused, _lanes
+from . import _fused, _interrupts, _lanes
 from ._errors import ArgumentError, SweepInterrupted, Terminated
 from ._lanes import fetch as _fetch
 from ._lanes import put as _put
@@ -768,7 +768,7 @@ def sweep(
                 n_real = min(chunk_size, n_lanes - k * chunk_size)
                 parts = []
                 for start in range(k * chunk_size, k * chunk_size + n_real, width):
-                    out = _fetch(compiled(*statics, *lane_inputs(start), *scalars, max_steps))
+                    out = _fetch(_interrupts.call(compiled, *statics, *lane_inputs(start), *scalars, max_steps))
                     parts.append({f: np.asarray(out[f]) for f in _FIELDS})
                 finish_chunk(k, {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS})
     except (KeyboardInterrupt, Terminated) as exc:

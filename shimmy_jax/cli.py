@@ -8,10 +8,10 @@ in SI as listed by `shimmy-jax params`.
 from __future__ import annotations
 
 import argparse
-import signal
+import os
 import sys
 
-from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_stability, _cli_sweep
+from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_stability, _cli_sweep, _interrupts
 from ._cli_common import (
     add_model_options,
     add_out_options,
@@ -25,7 +25,7 @@ from ._cli_common import (
 )
 from ._errors import ShimmyError, Terminated
 
-__all__ = ["main", "build_parser"]
+__all__ = ["main", "run", "build_parser"]
 
 
 # ----- simulate ---------------------------------------------------------------------------
@@ -140,10 +140,6 @@ def build_parser() -> argparse.ArgumentParser:
 _KEPT = "files already written are complete, the one in progress was not written"
 
 
-def _on_sigterm(signum, frame):
-    raise Terminated()
-
-
 def main(argv: list[str] | None = None) -> int:
     """Runs one command. Exit status: 0 ok, 1 a computation failed, 2 a refused input,
     130 interrupted (SIGINT), 143 terminated (SIGTERM); each ends with one line on stderr."""
@@ -154,12 +150,11 @@ def main(argv: list[str] | None = None) -> int:
     except ShimmyError as exc:
         print(f"shimmy-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
+    restore = _interrupts.install()
     try:
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    except ValueError:  # not the main thread: leave SIGTERM alone
-        previous = None
-    try:
-        return int(args.func(args) or 0)
+        rc = int(args.func(args) or 0)
+        _interrupts.check()  # an interrupt that something on the way swallowed
+        return rc
     except ShimmyError as exc:
         print(f"shimmy-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
@@ -170,5 +165,18 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shimmy-jax {args.command}: terminated (SIGTERM); " + (str(exc) or _KEPT), file=sys.stderr)
         return 143
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        restore()
+
+
+def run() -> None:
+    """The `shimmy-jax` program: `main` on the command's arguments, then exit with its status.
+
+    An interrupted command ends its process at once: a computation abandoned on a helper
+    thread (`_interrupts.call`) is not waited for, and no interpreter teardown can crash under it.
+    """
+    rc = main()
+    if rc in (130, 143):
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(rc)
+    sys.exit(rc)

@@ -66,3 +66,97 @@ def test_long_simulate_stops_within_seconds(tmp_path, sig, rc, word):
             proc.communicate()
     assert proc.returncode == rc and word in err and "Traceback" not in err
     assert not (tmp_path / "o" / "summary.json").exists()
+
+
+def _long_xla_loop():
+    """A jitted loop of a few seconds that returns nothing to Python until it ends."""
+    import jax
+    import jax.numpy as jnp
+
+    f = jax.jit(lambda x, n: jax.lax.fori_loop(0, n, lambda i, c: c * (1.0 + 1e-12) + 1e-15, x))
+    x = jnp.ones(8)
+    t0 = time.perf_counter()
+    jax.block_until_ready(f(x, 10**7))
+    per_iter = (time.perf_counter() - t0) / 10**7
+    return f, x, int(min(3.0 / max(per_iter, 1e-10), 2**31 - 1))  # about 3 s
+
+
+def test_call_honours_sigint_while_xla_computes():
+    """A signal raises in the waiting thread within a fraction of a second, not when XLA returns."""
+    import threading
+
+    from shimmy_jax import _interrupts
+
+    f, x, n = _long_xla_loop()
+    restore = _interrupts.install()
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    t0 = time.monotonic()
+    try:
+        timer.start()
+        with pytest.raises(KeyboardInterrupt):
+            _interrupts.call(f, x, n)
+        waited = time.monotonic() - t0
+    finally:
+        timer.cancel()
+        restore()
+    assert waited < 1.5
+    assert _interrupts.pending() == signal.SIGINT
+
+
+def test_swallowed_interrupt_raised_again():
+    """An interrupt caught on the way (by code that catches BaseException) is raised at the next check."""
+    from shimmy_jax import _interrupts
+    from shimmy_jax._errors import Terminated
+
+    restore = _interrupts.install()
+    try:
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(1.0)
+        except BaseException:  # noqa: BLE001 - what a careless library does
+            pass
+        with pytest.raises(Terminated):
+            _interrupts.check()
+        with pytest.raises(Terminated):  # and before any further computation
+            _interrupts.call(lambda: 1)
+    finally:
+        restore()
+    assert _interrupts.install()() is None and _interrupts.pending() is None  # a new command starts clean
+
+
+_LONG_COMMANDS = {
+    "sweep-lockstep": ["sweep", "--v-min", "1", "--v-max", "80", "--n-v", "400", "--t-final", "40",
+                       "--strategy", "lockstep", "--no-progress", "--out", "{out}"],
+    "sweep-vmap": ["sweep", "--v-min", "1", "--v-max", "80", "--n-v", "400", "--t-final", "40",
+                   "--strategy", "vmap", "--no-progress", "--out", "{out}"],
+    "stability-map": ["stability", "--preset", "paper-calibrated", "--map-n", "400", "--out", "{out}"],
+    "cycles": ["cycles", "--preset", "paper-calibrated", "--out", "{out}"],
+    "calibrate": ["calibrate", "--out", "{out}"],
+    "tune-damper": ["tune-damper", "--out", "{out}"],
+}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name,sig,rc,word", [(n, signal.SIGINT, 130, "interrupted") for n in _LONG_COMMANDS]
+                         + [("sweep-vmap", signal.SIGTERM, 143, "terminated")])
+def test_long_commands_stop_within_seconds(tmp_path, name, sig, rc, word):
+    """Every long command (and the Diffrax strategies of sweep, whose chunks are single XLA calls) stops
+    within 2.5 s of SIGINT or SIGTERM, with its one-line message and no crash."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    argv = [a.format(out=tmp_path / "o") for a in _LONG_COMMANDS[name]]
+    proc = subprocess.Popen([sys.executable, "-c", WITH_SIGINT, *argv], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        time.sleep(10)  # import, compile, and into the work
+        assert proc.poll() is None, "finished before the signal: make the case longer"
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+        waited = time.monotonic() - t0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == rc, err[-2000:]
+    assert word in err and "Traceback" not in err
+    assert waited < 2.5
