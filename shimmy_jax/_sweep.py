@@ -292,7 +292,7 @@ class SweepResult:
                 for i in idx]
 
     def to_json_dict(self) -> dict:
-        """The machine-readable result: amplitude and status indexed [speed][realisation]."""
+        """The machine-readable result: amplitude and status indexed `[speed][realisation]`."""
         amp = np.where(np.isfinite(self.amplitude_rad), self.amplitude_rad, np.nan)
         return {
             "speeds_mps": self.speeds_mps.tolist(),
