@@ -624,7 +624,8 @@ def sweep(
     if chunk_size is None:
         chunk_size = block * n_dev if strategy != "vmap" else equal
     chunk_size = _check_int("chunk_size", chunk_size, 1)
-    unit = block * n_dev if strategy == "lockstep" else block  # lock-step: every device holds whole blocks
+    # Lock-step: every device holds whole blocks; vmap: every device as many lanes (a sharded axis divides evenly).
+    unit = block * n_dev if strategy in ("lockstep", "vmap") else block
     chunk_size = -(-min(chunk_size, -(-n_lanes // block) * block) // unit) * unit
     n_chunks = -(-n_lanes // chunk_size)
 

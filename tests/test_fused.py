@@ -191,13 +191,18 @@ _DEVICES_SCRIPT = textwrap.dedent("""
                      strategy="fused", block=2, devices=devices, progress=False)
         for f in ("amplitude_rad", "smooth_amplitude_rad", "status", "t_end_s", "num_steps", "num_rejected"):
             out[f"{f}-{len(devices)}"] = getattr(r, f)
+        for strategy in ("vmap", "lockstep"):  # 3 lanes on 4 devices: padded to a whole number per device
+            r = sj.sweep(p, [10.0, 25.0, 40.0], t_final=0.3, window=0.15, strategy=strategy, devices=devices,
+                         progress=False)
+            out[f"{strategy}-{len(devices)}"] = r.amplitude_rad
     np.savez(sys.argv[1], **out)
 """)
 
 
 def test_fused_bit_identical_on_four_devices_and_one(tmp_path):
     """Four CPU devices (jax_num_cpu_devices, set before JAX starts: a subprocess), four blocks of
-    2 lanes on a rough runway: every field has the same bits as on one device."""
+    2 lanes on a rough runway: every field has the same bits as on one device. The Diffrax strategies
+    run, with 3 lanes on 4 devices (a lane count the devices do not divide), and agree to rounding."""
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     env.pop("XLA_FLAGS", None)
     path = tmp_path / "out.npz"
@@ -209,6 +214,9 @@ def test_fused_bit_identical_on_four_devices_and_one(tmp_path):
             np.testing.assert_array_equal(z[f"{f}-4"], z[f"{f}-1"], err_msg=f)
         assert z["amplitude_rad-4"].shape == (4, 2) and np.all(np.isfinite(z["amplitude_rad-4"]))
         assert np.all(z["status-4"] == 0)
+        for strategy in ("vmap", "lockstep"):  # one solve per chunk: its width sets XLA's code, hence the last bits
+            np.testing.assert_allclose(z[f"{strategy}-4"], z[f"{strategy}-1"], rtol=1e-12, err_msg=strategy)
+            assert z[f"{strategy}-4"].shape == (3, 1) and np.all(np.isfinite(z[f"{strategy}-4"]))
 
 
 # ----- 5. command line -------------------------------------------------------------------------------
