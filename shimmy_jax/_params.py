@@ -348,12 +348,14 @@ class Parameters(eqx.Module):
     def table(self) -> str:
         """A readable table of keys, values and units."""
         rows = []
+        width = max(10, *(len(k) for k in self.keys()))
+        units = max(12, *(len(info.unit) for info in self.INFO.values()))
         for k in self.keys():
             v = np.asarray(getattr(self, k))
             val = f"{float(v):.6g}" if v.ndim == 0 else f"batch{v.shape}"
             info = self.INFO[k]
             rng = f"[{_bound(info, 0)}, {_bound(info, 1)}]"
-            rows.append(f"{k:>10} = {val:<14} {info.unit:<12} {rng:<20} {info.description}")
+            rows.append(f"{k:>{width}} = {val:<14} {info.unit:<{units}} {rng:<20} {info.description}")
         return "\n".join(rows)
 
 

@@ -1,7 +1,9 @@
 """An independent NumPy implementation of the five-DOF gear, written from docs/model.md.
 
 It shares no code with shimmy_jax: the tests integrate it with scipy's solve_ivp
-and compare. Parameters are a plain dict with the spec's keys.
+and compare. Parameters are a plain dict with the spec's keys. The real-gear terms
+(freeplay, Coulomb friction, quadratic damper) follow ../shared/docs/nonlinear-spec.md;
+keys missing from the dict take the spec's defaults (no freeplay, no friction).
 """
 
 import math
@@ -13,7 +15,22 @@ TABLE1 = dict(
     K_s=31600.0, C_s=2300.0, K_delta=3.24e6, C_delta=1.0, I_z=1.0, I_x=1.0, I_y=1.0,
     R=0.36, a=0.1, sigma=0.3, K_t=260000.0, C_t=4066.0, c1=-30300.0, c2=-7.96,
     c3=3.25e6, F_z0=4700.0, F_z=10000.0, I_p=1.0, n=0.1,
+    psi_freeplay=0.0, freeplay_smoothing=0.0, M_friction=0.0, friction_smoothing=0.01, C_psi2=0.0,
 )
+
+def spring_angle(psi, p):
+    """The spec's smoothed dead zone d(psi): psi itself without freeplay."""
+    b = p.get("psi_freeplay", 0.0)
+    if b == 0.0:
+        return psi
+    eps = p.get("freeplay_smoothing", 0.0) or b / 20.0
+    return psi - 0.5 * (math.sqrt((psi + b) ** 2 + eps**2) - math.sqrt((psi - b) ** 2 + eps**2))
+
+
+def torsion_extra(w, p):
+    """C_psi2 w |w| + M_friction tanh(w / w_f) of the spec's eq. (5)."""
+    wf = p.get("friction_smoothing", 0.01)
+    return p.get("C_psi2", 0.0) * w * abs(w) + p.get("M_friction", 0.0) * math.tanh(w / wf)
 
 
 def rhs(t, y, p, V, variant="reference", q_fn=None):
@@ -38,7 +55,8 @@ def rhs(t, y, p, V, variant="reference", q_fn=None):
         sign = +1.0
     FR = coef * alpha + p["c3"] * alpha**3
     # Left-hand sides of (5)-(8) without the inertia term, solved for the acceleration.
-    lhs5 = p["C_psi"] * w + p["K_psi"] * psi + gyro * vt + sign * FR * (p["R"] * tau + p["n"]) - Fv * p["A"] * tau
+    lhs5 = (p["C_psi"] * w + torsion_extra(w, p) + p["K_psi"] * spring_angle(psi, p) + gyro * vt
+            + sign * FR * (p["R"] * tau + p["n"]) - Fv * p["A"] * tau)
     lhs6 = (p["C_delta"] * dd + p["K_delta"] * d + gyro * vt - p["F_z"] * eff * math.sin(th)
             + sign * p["l_g"] * FR * math.cos(th) * math.cos(tau))
     lhs7 = (-p["C_s"] * (vs - vt) + p["C_t"] * (vt - dq) - p["K_s"] * (xs - xt) + p["K_t"] * (xt - q)

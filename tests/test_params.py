@@ -19,6 +19,7 @@ def test_keys_are_the_spec_table():
     assert set(NLG5Params.keys()) == {
         "M_s", "M_u", "e", "tau", "A", "l_g", "K_psi", "C_psi", "K_s", "C_s", "K_delta", "C_delta",
         "I_z", "I_x", "I_y", "R", "a", "sigma", "K_t", "C_t", "c1", "c2", "c3", "F_z0", "F_z", "I_p", "n",
+        "psi_freeplay", "freeplay_smoothing", "M_friction", "friction_smoothing", "C_psi2",
     }
 
 

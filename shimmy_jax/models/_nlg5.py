@@ -22,6 +22,19 @@ e_eff = e cos(tau) + (R + e sin(tau)) tan(tau), alpha = lam / sigma:
     lam'        = -(V / sigma) lam + V psi - a psi'
 
 (The printed variant flips the sign of both F_R terms.)
+
+Real-gear nonlinearities (`docs/freeplay.md`; all zero by default, leaving the equations above
+exactly as they are): the torsion equation becomes
+
+    I_z psi'' = -C_psi psi' - C_psi2 psi' |psi'| - M_friction tanh(psi' / w_f) - K_psi d(psi)
+                - g x_t' + F_R (R tau + n) + F_v A tau
+
+with the smoothed dead zone of half-width b = psi_freeplay and edge width eps
+(freeplay_smoothing, or b/20 where that is 0)
+
+    d(psi) = psi - (1/2) [sqrt((psi + b)^2 + eps^2) - sqrt((psi - b)^2 + eps^2)]
+
+which is psi exactly when b = 0 (`dead_zone`).
 """
 
 from __future__ import annotations
@@ -36,11 +49,14 @@ from jaxtyping import Array, Float
 from .._params import G_STANDARD, Parameters, ParamInfo
 from ._base import GearModel
 
-__all__ = ["NLG5", "NLG5Params", "VARIANTS"]
+__all__ = ["NLG5", "NLG5Params", "VARIANTS", "NONLINEAR_KEYS", "dead_zone", "freeplay_slope"]
 
 VARIANTS = ("reference", "printed")
 
 _ANGLE = f"open:{-math.pi / 2}:{math.pi / 2}"
+
+NONLINEAR_KEYS = ("psi_freeplay", "freeplay_smoothing", "M_friction", "friction_smoothing", "C_psi2")
+"""The real-gear nonlinearity keys (torsional freeplay, Coulomb friction, quadratic damper)."""
 
 
 class NLG5Params(Parameters):
@@ -79,6 +95,17 @@ class NLG5Params(Parameters):
         "I_p": ParamInfo(1.0, "kg m^2", "positive", "polar moment of inertia of the wheel (assumed)", 0.0001, 10000.0),
         "n": ParamInfo(0.1, "m", "positive", "second part of the tire-force lever arm in (5) (assumed = e)",
             0.0001, 2.0),
+        # Real-gear nonlinearities (docs/freeplay.md): zero by default, so the equations are unchanged.
+        "psi_freeplay": ParamInfo(0.0, "rad", "nonnegative", "half-width b of the torsional freeplay gap (gap 2b)",
+            0.0, 0.2),
+        "freeplay_smoothing": ParamInfo(0.0, "rad", "nonnegative",
+            "width eps of the smoothed gap edge (0: psi_freeplay/20)", 0.0, 0.2),
+        "M_friction": ParamInfo(0.0, "N m", "nonnegative", "Coulomb friction torque about the strut axis",
+            0.0, 1e+06),
+        "friction_smoothing": ParamInfo(0.01, "rad/s", "positive",
+            "rate w_f at which friction reaches tanh(1) = 76 % of M_friction", 1e-06, 100.0),
+        "C_psi2": ParamInfo(0.0, "N m s^2/rad^2", "nonnegative", "quadratic (orifice) torsional damping",
+            0.0, 1e+07),
     }
 
     M_s: Array
@@ -108,6 +135,11 @@ class NLG5Params(Parameters):
     F_z: Array
     I_p: Array
     n: Array
+    psi_freeplay: Array
+    freeplay_smoothing: Array
+    M_friction: Array
+    friction_smoothing: Array
+    C_psi2: Array
 
     def with_load_rule(self, g: float = G_STANDARD):
         """The paper's load rule: returns a copy with F_z = M_s g (g in m/s^2)."""
@@ -117,6 +149,48 @@ class NLG5Params(Parameters):
 def e_eff(p: NLG5Params) -> Float[Array, ""]:
     """Effective caster length e cos(tau) + (R + e sin(tau)) tan(tau), m."""
     return p.e * jnp.cos(p.tau) + (p.R + p.e * jnp.sin(p.tau)) * jnp.tan(p.tau)
+
+
+def _gap_edge(p: NLG5Params):
+    """(b, eps, eps_safe): the half gap, the edge width (b/20 where freeplay_smoothing is 0), and eps
+    with 0 replaced by 1 so that no square root is taken of 0 (its derivative would be NaN)."""
+    b = p.psi_freeplay
+    eps = jnp.where(p.freeplay_smoothing > 0, p.freeplay_smoothing, b / 20.0)
+    return b, eps, jnp.where(eps > 0, eps, 1.0)
+
+
+def dead_zone(p: NLG5Params, psi):
+    """The smoothed torsional dead zone d(psi), rad (the spring of the strut sees d, not psi).
+
+    d(psi) = psi - (1/2) [sqrt((psi + b)^2 + eps^2) - sqrt((psi - b)^2 + eps^2)], with
+    b = psi_freeplay and eps = freeplay_smoothing (b/20 where that is 0). Smooth, odd; tends to
+    the exact dead zone (0 for |psi| < b, psi -+ b outside) as eps -> 0.
+
+    With b = 0 the two square roots are the same number, so d(psi) = psi bit for bit and
+    d'(psi) = 1 exactly (today's equations). With b = 0 and freeplay_smoothing = 0 the
+    derivative with respect to b is returned as 0 (the function is not differentiable in b
+    there: eps = b/20 vanishes with it).
+    """
+    b, eps, eps_safe = _gap_edge(p)
+    smooth = psi - 0.5 * (jnp.sqrt((psi + b) ** 2 + eps_safe**2) - jnp.sqrt((psi - b) ** 2 + eps_safe**2))
+    return jnp.where(eps > 0, smooth, psi)
+
+
+def freeplay_slope(p: NLG5Params):
+    """d'(0) = 1 - b / sqrt(b^2 + eps^2): the share of K_psi left at the centre of the gap.
+
+    1 without freeplay; 1 - 1/sqrt(1 + 1/400) = 0.00125 with the relative smoothing eps = b/20.
+    """
+    b, eps, eps_safe = _gap_edge(p)
+    return jnp.where(eps > 0, 1.0 - b / jnp.sqrt(b**2 + eps_safe**2), 1.0)
+
+
+def torsion_losses(p: NLG5Params, dpsi):
+    """C_psi2 dpsi |dpsi| + M_friction tanh(dpsi / w_f), N m: the quadratic damper and dry friction.
+
+    Both are exactly 0 with their default keys (C_psi2 = M_friction = 0).
+    """
+    return p.C_psi2 * dpsi * jnp.abs(dpsi) + p.M_friction * jnp.tanh(dpsi / p.friction_smoothing)
 
 
 class NLG5(GearModel):
@@ -171,7 +245,7 @@ class NLG5(GearModel):
         s = 1.0 if self.variant == "reference" else -1.0  # sign of the tire-force terms
 
         ddpsi = (
-            -p.C_psi * dpsi - p.K_psi * psi - g * dx_t
+            -p.C_psi * dpsi - torsion_losses(p, dpsi) - p.K_psi * dead_zone(p, psi) - g * dx_t
             + s * F_R * (p.R * p.tau + p.n) + F_v * p.A * p.tau
         ) / p.I_z
         dddelta = (

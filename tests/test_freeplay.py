@@ -1,0 +1,161 @@
+"""Torsional freeplay, Coulomb friction and the quadratic damper (nonlinear-spec.md), against
+ground truth from outside the package: the NumPy reference model (tests/reference_nlg5.py,
+extended with the same terms), scipy's DOP853, the spec's homogeneity and analytic limits.
+"""
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from reference_nlg5 import TABLE1, rhs
+from scipy.integrate import solve_ivp
+
+import shimmy_jax as sj
+from shimmy_jax import NLG5Params, ParameterError
+from shimmy_jax.models._nlg5 import NONLINEAR_KEYS, dead_zone, freeplay_slope
+
+STANDARD = dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81)
+NONLINEAR = dict(psi_freeplay=0.004, freeplay_smoothing=0.0005, M_friction=30.0, friction_smoothing=0.05,
+                 C_psi2=2.0)
+SCALES = np.array([0.05, 1, 1e-3, 1, 1e-3, 0.1, 1e-3, 0.1, 0.01])
+
+
+def _random_states(seed, n=6):
+    rng = np.random.default_rng(seed)
+    return [rng.normal(size=9) * SCALES for _ in range(n)]
+
+
+# ----- parameters ---------------------------------------------------------------------------------
+def test_keys_units_and_defaults():
+    info = NLG5Params.INFO
+    assert {k: info[k].unit for k in NONLINEAR_KEYS} == {
+        "psi_freeplay": "rad", "freeplay_smoothing": "rad", "M_friction": "N m", "friction_smoothing": "rad/s",
+        "C_psi2": "N m s^2/rad^2"}
+    d = NLG5Params.defaults().to_dict()
+    assert [d[k] for k in NONLINEAR_KEYS] == [0.0, 0.0, 0.0, 0.01, 0.0]
+
+
+@pytest.mark.parametrize("key,value,reason", [
+    ("psi_freeplay", -1e-3, "out of range"), ("freeplay_smoothing", -1e-4, "out of range"),
+    ("M_friction", -5.0, "out of range"), ("friction_smoothing", 0.0, "out of range"),
+    ("C_psi2", -1.0, "out of range"), ("psi_freeplay", math.nan, "not finite"),
+    ("friction_smoothing", math.nan, "not finite"), ("psi_freeplay", 1.0, "outside the physically meaningful"),
+])
+def test_refused_with_key_value_and_range(key, value, reason):
+    with pytest.raises(ParameterError) as info:
+        NLG5Params.defaults().replace(**{key: value})
+    text = str(info.value)
+    assert info.value.key == key and key in text and reason in text and "accepted" in text
+    assert NLG5Params.INFO[key].unit in text
+
+
+def test_set_and_toml_accept_the_keys():
+    parsed = NLG5Params.parse_overrides([f"{k}={v}" for k, v in NONLINEAR.items()])
+    assert parsed == NONLINEAR
+    p = NLG5Params.from_toml_data({"model": "nlg5", "parameters": NONLINEAR})
+    assert {k: float(getattr(p, k)) for k in NONLINEAR} == NONLINEAR
+    back = NLG5Params.from_toml_data(__import__("tomllib").loads(p.to_toml()))
+    assert back.to_dict() == p.to_dict()
+
+
+# ----- the vector field ------------------------------------------------------------------------------
+@pytest.mark.parametrize("smoothing", [0.0, 1e-3])
+def test_no_gap_is_the_identity_bit_for_bit(smoothing):
+    p = NLG5Params.defaults().replace(freeplay_smoothing=smoothing)
+    psi = jnp.asarray(np.random.default_rng(3).normal(size=1000) * np.logspace(-12, 0, 1000))
+    assert np.array_equal(np.asarray(dead_zone(p, psi)), np.asarray(psi))
+    slope = np.asarray(jax.vmap(jax.grad(lambda x: dead_zone(p, x)))(psi))
+    if smoothing == 0.0:  # the default: the gap's formula is not evaluated at all
+        assert np.array_equal(slope, np.ones(1000))
+    else:  # the two square roots' derivatives are one number computed twice (measured: 1 ulp apart)
+        np.testing.assert_allclose(slope, 1.0, rtol=0, atol=3e-16)
+    assert float(freeplay_slope(p)) == 1.0
+
+
+def test_default_keys_leave_the_vector_field_unchanged():
+    """Defaults against the reference form written without the new terms (the dict has none of them)."""
+    model = sj.NLG5()
+    old = {k: v for k, v in STANDARD.items() if k not in NONLINEAR_KEYS}
+    params = NLG5Params.from_dict(STANDARD)
+    for y in _random_states(4):
+        ours = np.asarray(model.rhs(0.1, jnp.asarray(y), params, 30.0, sj.FlatRunway()))
+        np.testing.assert_allclose(ours, rhs(0.1, y, old, 30.0), rtol=1e-13, atol=1e-13)
+
+
+def test_dead_zone_limits_and_slope():
+    b, eps = 0.01, 1e-5
+    p = NLG5Params.defaults().replace(psi_freeplay=b, freeplay_smoothing=eps)
+    psi = np.array([-0.05, -0.02, -0.005, 0.0, 0.003, 0.009, 0.02, 0.05])
+    exact = np.where(np.abs(psi) < b, 0.0, psi - np.sign(psi) * b)  # the exact dead zone as eps -> 0
+    np.testing.assert_allclose(np.asarray(dead_zone(p, jnp.asarray(psi))), exact, atol=eps**2 / (b / 10))
+    for smoothing, slope in ((eps, 1 - b / math.hypot(b, eps)), (0.0, 1 - 1 / math.sqrt(1 + 1 / 400))):
+        q = p.replace(freeplay_smoothing=smoothing)
+        assert float(freeplay_slope(q)) == pytest.approx(slope, rel=1e-12)
+        assert float(jax.grad(lambda x, q=q: dead_zone(q, x))(0.0)) == pytest.approx(slope, rel=1e-9)
+
+
+@pytest.mark.parametrize("variant", ["reference", "printed"])
+@pytest.mark.parametrize("case", ["table1", "standard"])
+def test_vector_field_matches_reference_with_the_new_terms(variant, case):
+    p = dict(TABLE1 if case == "table1" else STANDARD, **NONLINEAR)
+    model, params = sj.NLG5(variant=variant), NLG5Params.from_dict(p)
+    for y in _random_states(5) + [np.r_[0.003, 0.02, np.zeros(7)], np.r_[-0.0045, -0.03, np.zeros(7)]]:
+        ours = np.asarray(model.rhs(0.2, jnp.asarray(y), params, 25.0, sj.FlatRunway()))
+        ref = rhs(0.2, y, p, 25.0, variant)
+        np.testing.assert_allclose(ours, ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max())
+
+
+def test_jacobian_inside_the_gap_matches_finite_differences():
+    p = dict(STANDARD, psi_freeplay=0.004, M_friction=30.0, friction_smoothing=0.05, C_psi2=2.0)
+    model, params = sj.NLG5(), NLG5Params.from_dict(p)
+    for y in (np.zeros(9), np.r_[0.0039, 0.01, np.zeros(7)], np.r_[0.006, -0.2, np.zeros(7)]):
+        J = np.asarray(jax.jacfwd(lambda x: model.rhs(0.0, x, params, 30.0, sj.FlatRunway()))(jnp.asarray(y)))
+        h = 1e-7
+        col = [(rhs(0, y + h * e, p, 30.0) - rhs(0, y - h * e, p, 30.0)) / (2 * h) for e in np.eye(9)]
+        np.testing.assert_allclose(J, np.array(col).T, rtol=1e-6, atol=1e-6 * np.abs(J).max())
+    J0 = np.asarray(jax.jacfwd(lambda x: model.rhs(0.0, x, params, 30.0, sj.FlatRunway()))(jnp.zeros(9)))
+    # at straight running the spring keeps 1 - b/sqrt(b^2 + (b/20)^2) of K_psi; friction adds M_f / w_f damping
+    slope = 1 - 1 / math.sqrt(1 + 1 / 400)
+    J_free = np.asarray(jax.jacfwd(lambda x: model.rhs(0.0, x, NLG5Params.from_dict(STANDARD), 30.0,
+                                                       sj.FlatRunway()))(jnp.zeros(9)))
+    assert J0[1, 0] == pytest.approx(J_free[1, 0] + p["K_psi"] * (1 - slope) / p["I_z"], rel=1e-12)
+    assert J0[1, 1] == pytest.approx(J_free[1, 1] - p["M_friction"] / p["friction_smoothing"] / p["I_z"], rel=1e-12)
+
+
+# ----- runs ----------------------------------------------------------------------------------------
+def test_trajectory_with_every_term_matches_solve_ivp():
+    p = dict(STANDARD, **NONLINEAR)
+    ts = np.linspace(0.0, 0.3, 301)
+    y0 = np.zeros(9)
+    y0[0] = 0.01
+    ref = solve_ivp(rhs, (0.0, 0.3), y0, method="DOP853", t_eval=ts, rtol=1e-10, atol=1e-13, args=(p, 30.0))
+    assert ref.success
+    run = sj.simulate(NLG5Params.from_dict(p), 30.0, ts=ts, psi0=0.01, rtol=1e-11, atol=1e-14)
+    err = np.max(np.abs(run["psi"] - ref.y[0])) / np.max(np.abs(ref.y[0]))
+    assert err < 1e-6, err
+
+
+def test_cycle_amplitude_scales_with_the_gap():
+    """c2 = c3 = 0, eps = b/20: the runs from psi0 = 3 b are proportional to b (spec, homogeneity).
+
+    Exactly so for psi, x_t, x_s, lam and their rates, whose equations do not see delta. The
+    bending angle delta is driven through F_z e_eff sin(theta) and l_g F_R cos(theta), which are
+    homogeneous only to O(psi^2): there the ratio is off by about b^2 (measured 7e-6 for b = 1e-3).
+    """
+    base = NLG5Params.defaults().replace(c2=0.0, c3=0.0)
+    runs = {}
+    for b in (1e-3, 2.5e-3):
+        runs[b] = sj.simulate(base.replace(psi_freeplay=b), 20.0, psi0=3 * b, t_final=1.5, n_save=1501,
+                              rtol=1e-10, atol=1e-13)
+    y1, y2 = runs[1e-3].ys, runs[2.5e-3].ys
+    scale = np.max(np.abs(y2), axis=0)
+    rel = np.max(np.abs(y2 - 2.5 * y1), axis=0) / scale
+    exact = [0, 1, 4, 5, 6, 7, 8]
+    assert np.all(rel[exact] < 1e-8), rel
+    assert np.all(rel[[2, 3]] < 1e-4), rel
+    # Table 1's gear is linearly stable, yet with freeplay it settles on a cycle just outside the gap
+    amp = [np.max(np.abs(runs[b]["psi"][-400:])) / b for b in runs]
+    assert amp[0] == pytest.approx(amp[1], rel=1e-8)
+    assert 1.0 < amp[0] < 1.5, amp
