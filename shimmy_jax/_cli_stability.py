@@ -102,13 +102,18 @@ def _cmd_stability(args) -> int:
         print("shimmy-jax stability: warning: more crossings than could be kept; the list is incomplete",
               file=sys.stderr)
     sens_json = [{"speed_mps": c["speed_mps"], "dV_dp": d} for c, d in zip(report.crossings, sens)]
+    freeplay = st.freeplay_linearisations(model, params, v_min, v_max, n_grid=n_grid)
     if args.json:
         obj = json.loads(report.to_json())
         if args.sensitivities:
             obj["sensitivities"] = sens_json
+        if freeplay is not None:
+            obj["freeplay"] = freeplay
         print(dumps_json(obj))
     else:
         print(report.table())
+        if freeplay is not None:
+            print(_freeplay_text(freeplay))
         for c, s in zip(report.crossings, sens):
             top = sorted(s.items(), key=lambda kv: -abs(kv[1] * float(np.asarray(getattr(params, kv[0])))))
             print(f"sensitivities of V_c = {c['speed_mps']:.8g} m/s, dV_c/dp [(m/s) per unit of p], "
@@ -124,6 +129,8 @@ def _cmd_stability(args) -> int:
                     "v_max_mps": v_max, "n_grid": n_grid, "verdict": report.verdict()})
         if args.sensitivities:
             obj["sensitivities"] = sens_json
+        if freeplay is not None:
+            obj["freeplay"] = freeplay
         write_json(out / "stability.json", obj)
         locus = st.root_locus(model, params, np.linspace(v_min, v_max, 300))
         title = f"{model.name}: {report.verdict()}"
@@ -138,6 +145,17 @@ def _cmd_stability(args) -> int:
         if not args.json:
             print(f"wrote {out}/")
     return 0
+
+
+def _freeplay_text(fp: dict) -> str:
+    """The inside- and outside-the-gap linearisations, in words."""
+    lines = [f"torsional freeplay: half gap b = {fp['half_gap_rad']:.6g} rad "
+             f"({fp['half_gap_rad'] * 180 / np.pi:.4g} deg), edge width {fp['smoothing_rad']:.3g} rad"]
+    lines.append(f"  inside the gap (straight running): K_psi x {fp['stiffness_slope_inside']:.4g} = "
+                 f"{fp['K_psi_inside']:.6g} N m/rad; {fp['inside_gap']['verdict']}")
+    lines.append(f"  outside the gap (full K_psi): {fp['outside_gap']['verdict']}")
+    lines.append("  " + fp["note"])
+    return "\n".join(lines)
 
 
 # ----- stability-map --------------------------------------------------------------------------
@@ -223,7 +241,10 @@ def register(sub) -> None:
         "(refined to 1e-8 m/s), and name the crossing mode. Prints a table, or with --json one JSON object "
         '{"critical_speeds_mps": [...], "unstable_intervals_mps": [[lo, hi], ...], "crossings": [{"speed_mps", '
         '"mode", "direction", "frequency_hz"}, ...], "max_real_part": r (1/s)}; an interval still unstable at '
-        "--v-max ends at --v-max. With --out DIR also writes root_locus.png, stability_map.png (speed x "
+        "--v-max ends at --v-max. With psi_freeplay > 0 the object also holds \"freeplay\": the linearisations "
+        "inside the gap (what the eigenvalues at straight running see: almost no torsional stiffness) and "
+        "outside it (full K_psi), and a note that freeplay shimmy is decided by the nonlinear analyses. "
+        "With --out DIR also writes root_locus.png, stability_map.png (speed x "
         "--map-y), stability.json and params.toml.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     add_model_options(p)

@@ -159,3 +159,37 @@ def test_cycle_amplitude_scales_with_the_gap():
     amp = [np.max(np.abs(runs[b]["psi"][-400:])) / b for b in runs]
     assert amp[0] == pytest.approx(amp[1], rel=1e-8)
     assert 1.0 < amp[0] < 1.5, amp
+
+
+# ----- stability -------------------------------------------------------------------------------------
+def _reference_abscissa(p, V):
+    """Largest real part of the reference model's Jacobian at straight running (central differences)."""
+    h = 1e-7
+    J = np.array([(rhs(0, h * e, p, V) - rhs(0, -h * e, p, V)) / (2 * h) for e in np.eye(9)]).T
+    return np.max(np.linalg.eigvals(J).real)
+
+
+def test_stability_reports_inside_and_outside_the_gap(capsys):
+    import json
+
+    from shimmy_jax._stability import freeplay_linearisations
+    from shimmy_jax.cli import main
+
+    b = math.radians(0.5)
+    params = NLG5Params.defaults().replace(psi_freeplay=b)
+    assert freeplay_linearisations(sj.NLG5(), NLG5Params.defaults(), 0.5, 80.0, n_grid=40) is None
+    fp = freeplay_linearisations(sj.NLG5(), params, 0.5, 80.0, n_grid=40)
+    assert fp["stiffness_slope_inside"] == pytest.approx(1 - 1 / math.sqrt(1 + 1 / 400), rel=1e-12)
+    assert fp["smoothing_rad"] == pytest.approx(b / 20) and "nonlinear analyses" in fp["note"]
+    # Outside the gap: Table 1 is stable everywhere (model-spec); inside: a band from the lowest speed
+    assert fp["outside_gap"]["unstable_intervals_mps"] == [] and fp["outside_gap"]["max_real_part"] < 0
+    (lo, hi), = fp["inside_gap"]["unstable_intervals_mps"]
+    assert lo == 0.5 and 20.0 < hi < 80.0
+    # the band's edge against the reference model, whose spring sees the same dead zone
+    p = dict(TABLE1, psi_freeplay=b)
+    assert _reference_abscissa(p, hi - 0.5) > 0 > _reference_abscissa(p, hi + 0.5)
+    rc = main(["stability", "--set", f"psi_freeplay={b}", "--v-max", "80", "--n-grid", "40", "--json"])
+    obj = json.loads(capsys.readouterr().out)
+    assert rc == 0 and {"critical_speeds_mps", "unstable_intervals_mps", "crossings", "max_real_part"} < set(obj)
+    assert obj["freeplay"]["inside_gap"]["unstable_intervals_mps"] == [[lo, pytest.approx(hi, abs=1e-6)]]
+    assert obj["unstable_intervals_mps"] == obj["freeplay"]["inside_gap"]["unstable_intervals_mps"]
