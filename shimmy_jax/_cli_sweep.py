@@ -51,7 +51,14 @@ def register(sub) -> None:
     s = p.add_argument_group("solver")
     s.add_argument("--t-final", default="3", help="length of each run in s (default: 3)")
     s.add_argument("--window", default="1", help="final window for the amplitude in s (default: 1)")
-    s.add_argument("--psi0", default="0.001", help="initial torsion angle offset in rad (default: 0.001)")
+    s.add_argument("--psi0", default="0.001",
+                   help="initial torsion angle offset in rad (default: 0.001); a comma list (e.g. 0.001,0.005,0.02) "
+                        "runs every speed from each in one batched call (a disturbance axis: amplitudes.csv gains "
+                        "a psi0 column, sweep.json psi0_rad, dims and threshold_psi0_rad)")
+    s.add_argument("--threshold-amplitude", default=None, metavar="RAD",
+                   help="with several --psi0: the steady amplitude in rad above which a run counts as shimmying, "
+                        "for threshold_psi0_rad (the smallest |psi0| that shimmies; default: 10 %% of the largest "
+                        "|psi0|)")
     s.add_argument("--rtol", default="1e-6", help="relative tolerance (default: 1e-6)")
     s.add_argument("--atol", default="1e-9", help="absolute tolerance (default: 1e-9)")
     s.add_argument("--strategy", default=None, choices=("fused", "lockstep", "vmap"),
@@ -101,11 +108,22 @@ def _check_window(t_final: float, window: float) -> None:
                             exc.accepted.replace("t_final", "--t-final"), exc.reason) from None
 
 
-def _check_sizes(args, realisations: int) -> None:
+def _psi0_list(text: str):
+    """--psi0: one value (a float) or a comma list of several (a NumPy array), rad."""
+    import numpy as np
+
+    parts = [t.strip() for t in str(text).split(",")]
+    if len(parts) > 1 and any(not t for t in parts):
+        raise ArgumentError("--psi0", text, "a number or a comma list of numbers in rad, e.g. 0.001,0.01")
+    values = [parse_number("--psi0", t, "real", "rad") for t in parts]
+    return values[0] if len(values) == 1 else np.asarray(values)
+
+
+def _check_sizes(args, realisations: int, n_psi0: int = 1) -> None:
     """Up-front memory estimates of the speeds x realisations results and of a rough runway."""
     from ._cli_common import check_memory
 
-    lanes = float(args.n_v) * realisations
+    lanes = float(args.n_v) * realisations * n_psi0
     # Per run: amplitudes, status, times, steps in memory and in the chunk files, and a CSV row (~200 B).
     check_memory("--n-v" if args.n_v >= realisations else "--realisations",
                  args.n_v if args.n_v >= realisations else realisations, lanes * 400.0,
@@ -142,12 +160,24 @@ def _cmd_sweep(args) -> int:
     if args.n_harmonics < 1:
         raise ArgumentError("--n-harmonics", args.n_harmonics, "an integer >= 1")
     realisations = args.realisations if args.realisations is not None else (16 if args.runway == "rough" else 1)
-    _check_sizes(args, realisations)
+    psi0 = _psi0_list(args.psi0)
+    several = not isinstance(psi0, float)
+    if several and args.strategy not in (None, "fused"):
+        raise ArgumentError("--psi0", args.psi0, f"a single value with --strategy {args.strategy} (several "
+                            "disturbances need the fused strategy)")
+    _check_sizes(args, realisations, len(psi0) if several else 1)
+    if args.threshold_amplitude is not None and not several:
+        raise ArgumentError("--threshold-amplitude", args.threshold_amplitude, "only with several --psi0 values")
+    level = None
+    if several:
+        level = (0.1 * float(np.max(np.abs(psi0))) if args.threshold_amplitude is None else
+                 parse_number("--threshold-amplitude", args.threshold_amplitude, "positive", "rad"))
+        if level <= 0:
+            raise ArgumentError("--psi0", args.psi0, "values not all 0 (or give --threshold-amplitude)")
     runway = _runway(args)
     t_final = parse_number("--t-final", args.t_final, "positive", "s")
     window = parse_number("--window", args.window, "positive", "s")
     _check_window(t_final, window)
-    psi0 = parse_number("--psi0", args.psi0, "real", "rad")
     rtol = parse_number("--rtol", args.rtol, "positive")
     atol = parse_number("--atol", args.atol, "positive")
     out = prepare_out(args.out, FILES, args.force)
@@ -175,14 +205,21 @@ def _cmd_sweep(args) -> int:
 
     with atomic_path(out / "amplitudes.csv") as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
-        w.writerow(["speed [m/s]", "speed [km/h]", "realisation", "amplitude [rad]", "smooth amplitude [rad]",
-                    "status", "t_end [s]", "steps"])
+        w.writerow(["speed [m/s]", "speed [km/h]", "realisation"] + (["psi0 [rad]"] if several else [])
+                   + ["amplitude [rad]", "smooth amplitude [rad]", "status", "t_end [s]", "steps"])
         for i, V in enumerate(result.speeds_mps):
             for r in range(result.amplitude_rad.shape[1]):
-                w.writerow([repr(float(V)), repr(float(V) * 3.6), r, repr(float(result.amplitude_rad[i, r])),
-                            repr(float(result.smooth_amplitude_rad[i, r])), STATUS_NAMES[result.status[i, r]],
-                            repr(float(result.t_end_s[i, r])), int(result.num_steps[i, r])])
+                for d in range(len(psi0) if several else 1):
+                    j = (i, r, d) if several else (i, r)
+                    w.writerow([repr(float(V)), repr(float(V) * 3.6), r]
+                               + ([repr(float(result.psi0_rad[d]))] if several else [])
+                               + [repr(float(result.amplitude_rad[j])), repr(float(result.smooth_amplitude_rad[j])),
+                                  STATUS_NAMES[result.status[j]], repr(float(result.t_end_s[j])),
+                                  int(result.num_steps[j])])
     data = result.to_json_dict()
+    if several:  # the smallest disturbance that ends above `level` (per speed and realisation)
+        data["threshold_psi0_rad"] = _none_nan(result.threshold_disturbance(level).tolist())
+        data["threshold_amplitude_rad"] = level
     full = dict(data, smooth_amplitude_rad=_none_nan(result.smooth_amplitude_rad.tolist()),
                 settings=result.settings,
                 failures=[{"index": list(i), "status": s, "t_end_s": t} for i, s, t in result.failures()])

@@ -121,6 +121,8 @@ class FusedPlan:
     def starts(self, params, V, psi0):
         """Each lane's initial state (lanes, n_states) and the angle's equilibrium (lanes,), on the host.
 
+        `psi0` holds each lane's initial displacement of the angle, rad, shape (lanes,).
+
         Solved outside the segment program (equilibria may need a nonlinear solve, e.g. `thota7`'s
         strut bending), once per block.
         """
@@ -128,7 +130,7 @@ class FusedPlan:
             model, i = self.model, self.model.index(self.model.angle)
             self._starts = jax.jit(jax.vmap(
                 lambda p, v, psi0: (model.initial_state(p, v, psi0), model.equilibrium(p, v)[i]),
-                in_axes=(self.params_axis, 0, None)))
+                in_axes=(self.params_axis, 0, 0)))
         y0, eq = self._starts(params, V, psi0)
         return np.asarray(y0), np.asarray(eq)
 
@@ -156,17 +158,16 @@ class FusedPlan:
 
 
 def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, todo_blocks: list[int], scalars: tuple,
-              psi0: float, on_block: Callable) -> float:
+              on_block: Callable) -> float:
     """Solves `todo_blocks` (block indices, in order) on the plan's devices, one block per device at a time.
 
     Args:
         plan: the `FusedPlan`.
         compiled_for: (carry, params, inputs, scalars) -> (executable, compile seconds), cached by the caller.
-        lane_inputs: block index -> host arrays (params, V, r_index) of its `block` lanes (a last,
-            partial block padded by the caller).
+        lane_inputs: block index -> host arrays (params, V, r_index, psi0) of its `block` lanes (a last,
+            partial block padded by the caller); psi0 is each lane's initial displacement of the angle, rad.
         todo_blocks: the blocks to solve.
         scalars: host scalars (seed, padded ts, number of samples, t1, t1 floor, rtol, atol, max_steps).
-        psi0: the initial displacement of the angle, rad.
         on_block: called as on_block(block index, {field: host array of `block` lanes}) as each finishes.
         An interrupt (KeyboardInterrupt) arrives between segments: blocks reported so far stay reported.
 
@@ -185,7 +186,7 @@ def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, to
         nonlocal host
         slot[d] = b
         reset[d] = True
-        params, V, r = lane_inputs(queue_first if b is None else b)
+        params, V, r, psi0 = lane_inputs(queue_first if b is None else b)
         y0, eq = plan.starts(params if plan.params_axis == 0 else jax.tree_util.tree_map(lambda a: a[0], params),
                              V, psi0)
         active = np.full(B, b is not None)

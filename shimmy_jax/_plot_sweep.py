@@ -27,11 +27,16 @@ def plot_amplitude_vs_speed(result, title: str | None = None):
     V = np.asarray(result.speeds_mps)
     n_v, n_r = amp.shape[:2]
     sets = amp.reshape(n_v, n_r, -1)
+    psi0 = getattr(result, "psi0_rad", None)
+    n_sets = 1 if psi0 is None else sets.shape[2] // len(psi0)
     fig, ax = plt.subplots(figsize=(8, 4.6), constrained_layout=True)
     for j in range(sets.shape[2]):
         a = sets[:, :, j]
         color = f"C{j % 10}"
-        suffix = f" (parameter set {j})" if sets.shape[2] > 1 else ""
+        if psi0 is None:
+            suffix = f" (parameter set {j})" if sets.shape[2] > 1 else ""
+        else:  # disturbance axis before the parameter sets
+            suffix = f" ($\\psi_0$ = {psi0[j // n_sets]:.3g} rad" + (f", set {j % n_sets})" if n_sets > 1 else ")")
         with np.errstate(all="ignore"), warnings.catch_warnings():
             # speeds where every lane failed have no mean: NaN, not a warning
             warnings.simplefilter("ignore", RuntimeWarning)

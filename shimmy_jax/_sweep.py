@@ -261,6 +261,10 @@ class SweepResult:
         compile_s: compilation time, s (0 when a compiled chunk solve was reused).
         run_s: wall time of the sweep excluding compilation, s.
         trajectories: full trajectories of the lanes asked for with `keep`, or None.
+        psi0_rad: the initial disturbances, rad, shape (n_disturbances,), where `sweep` was given
+            several (`psi0` as a 1-D array): the per-case arrays then have a "disturbance" axis
+            after "realisation", shape (n_speeds, n_realisations, n_disturbances, *param_batch_shape).
+            None for a single psi0 (no such axis).
     """
 
     speeds_mps: np.ndarray
@@ -275,6 +279,7 @@ class SweepResult:
     compile_s: float
     run_s: float
     trajectories: dict | None = None
+    psi0_rad: np.ndarray | None = None
 
     @property
     def status_names(self) -> np.ndarray:
@@ -300,7 +305,27 @@ class SweepResult:
             "status": self.status_names.tolist(),
             "timing": {"compile_s": self.compile_s, "run_s": self.run_s},
             "steps": {"mean": float(np.mean(self.num_steps)), "max": int(np.max(self.num_steps))},
+            **({} if self.psi0_rad is None else {"psi0_rad": self.psi0_rad.tolist(), "dims": list(self.dims)}),
         }
+
+    def threshold_disturbance(self, amplitude: float) -> np.ndarray:
+        """The smallest initial disturbance psi0 (rad) whose steady amplitude exceeds `amplitude` (rad).
+
+        Needs the disturbance axis (`psi0` given as an array). Disturbances are taken in increasing
+        |psi0|; NaN where no disturbance of the sweep exceeds `amplitude` (or its lanes failed).
+
+        Returns:
+            Shape (n_speeds, n_realisations, *param_batch_shape).
+        """
+        if self.psi0_rad is None:
+            raise ArgumentError("psi0", "a single value", "a sweep with several psi0 (a disturbance axis)")
+        amplitude = float(check_arg("amplitude", amplitude, "positive", "rad"))
+        order = np.argsort(np.abs(self.psi0_rad), kind="stable")
+        amp = np.take(self.amplitude_rad, order, axis=2)
+        above = np.nan_to_num(amp, nan=-np.inf) > amplitude
+        first = np.argmax(above, axis=2)
+        values = np.abs(self.psi0_rad[order])[first]
+        return np.where(np.any(above, axis=2), values, np.nan)
 
     def summary(self) -> str:
         """One line: cases, failures, the speed band where the amplitude exceeds 1e-3 rad, timing."""
@@ -312,8 +337,10 @@ class SweepResult:
         band = self.speeds_mps[np.nan_to_num(mean_amp, nan=0.0) > 1e-3]
         band_txt = (f"mean amplitude > 1e-3 rad from {band.min():.4g} to {band.max():.4g} m/s, "
                     f"peak {np.nanmax(amp):.4g} rad" if band.size else "no speed with mean amplitude > 1e-3 rad")
-        return (f"sweep: {amp.size} cases ({amp.shape[0]} speeds x {amp.shape[1]} realisations"
-                f"{' x ' + 'x'.join(map(str, amp.shape[2:])) + ' parameter sets' if amp.ndim > 2 else ''}), "
+        sets = amp.shape[2:] if self.psi0_rad is None else amp.shape[3:]
+        dist = "" if self.psi0_rad is None else f" x {amp.shape[2]} disturbances"
+        return (f"sweep: {amp.size} cases ({amp.shape[0]} speeds x {amp.shape[1]} realisations{dist}"
+                f"{' x ' + 'x'.join(map(str, sets)) + ' parameter sets' if sets else ''}), "
                 f"{n_fail} failed; {band_txt}; steps mean {np.mean(self.num_steps):.0f} max "
                 f"{np.max(self.num_steps)}; compile {self.compile_s:.3g} s, run {self.run_s:.3g} s")
 
@@ -500,7 +527,11 @@ def sweep(
         window: final window over which amplitudes are taken, s (0 < window <= t_final).
         dt_sample: spacing of the angle samples inside the window, s (memory per lane is
             window / dt_sample numbers).
-        psi0: initial displacement of the model's angle from equilibrium, rad.
+        psi0: initial displacement of the model's angle from equilibrium, rad: one value, or a 1-D
+            array of several (the disturbance axis, fused strategy only): every speed, realisation and
+            parameter set is then run from each, in one batched call, and the results gain a
+            "disturbance" axis after "realisation" (`SweepResult.psi0_rad`,
+            `SweepResult.threshold_disturbance`).
         rtol, atol: tolerances of the PID step-size controller.
         max_steps: solver step limit per lane (lock-step: per block); default 25000 per
             simulated second at rtol 1e-6, growing like rtol^(-1/5).
@@ -579,7 +610,18 @@ def sweep(
         if runway.start > 0.0 or travel > runway.length:
             raise ArgumentError("runway", f"a profile over {runway.start:g}..{runway.length:g} m",
                                 f"a profile covering 0..{travel:g} m (max speed x t_final)")
-    psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+    psi0_values = check_arg("psi0", psi0, "real", "rad")
+    if psi0_values.ndim > 1:
+        raise ArgumentError("psi0", f"shape {psi0_values.shape}", "one value or a 1-D array of values (rad)")
+    several = psi0_values.ndim == 1
+    if several and strategy != "fused":
+        raise ArgumentError("psi0", psi0_values.tolist(), f"a single value with strategy '{strategy}' "
+                            "(several disturbances need the fused strategy)")
+    if several and keep:
+        raise ArgumentError("keep", keep, "None with several psi0 (trajectories are kept for a single psi0)")
+    psi0_lanes = np.atleast_1d(psi0_values).astype(np.float64)
+    n_d = psi0_lanes.size
+    psi0 = float(psi0_lanes[0])
     if runway_dx is not None:
         runway_dx = float(check_arg("runway_dx", runway_dx, "positive", "m"))
     check_tolerances(rtol, atol)
@@ -601,7 +643,7 @@ def sweep(
     n_dev = len(devices)
     batch_shape = params.batch_shape
     n_p = int(np.prod(batch_shape)) if batch_shape else 1
-    shape = (speeds_arr.size, realisations, n_p)
+    shape = (speeds_arr.size, realisations, n_d, n_p)
     n_lanes = int(np.prod(shape))
     most = DEFAULT_CHUNK.get(jax.default_backend(), 8192)
     equal = -(-n_lanes // -(-n_lanes // most))  # at most `most` lanes in equal parts: little padding
@@ -646,7 +688,7 @@ def sweep(
         "t_final_s": t_final,
         "window_s": float(window),
         "n_window_samples": int(ts.size),
-        "psi0_rad": psi0,
+        "psi0_rad": psi0_lanes.tolist() if several else psi0,
         "rtol": float(rtol),
         "atol": float(atol),
         "max_steps": max_steps,
@@ -674,8 +716,9 @@ def sweep(
                 lock.close()
                 raise
 
-    # Lane tables: lane l is (speed i_v, realisation i_r, parameter set i_p), row-major.
-    i_v, i_r, i_p = (a.ravel() for a in np.unravel_index(np.arange(n_lanes), shape))
+    # Lane tables: lane l is (speed i_v, realisation i_r, disturbance i_d, parameter set i_p), row-major
+    # (with one psi0, i_d = 0: the same lanes in the same order as a sweep without the axis).
+    i_v, i_r, i_d, i_p = (a.ravel() for a in np.unravel_index(np.arange(n_lanes), shape))
     flat_params = jax.tree_util.tree_map(
         lambda a: np.broadcast_to(np.asarray(a, np.float64), batch_shape).reshape(-1), params)
 
@@ -752,7 +795,8 @@ def sweep(
     try:
         if strategy == "fused":
             compile_s = _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds_arr, i_v, i_r, i_p,
-                                     n_lanes, chunk_size, todo, (seed, ts, psi0, rtol, atol, max_steps), finish_chunk)
+                                     n_lanes, chunk_size, todo, (seed, ts, psi0_lanes[i_d], rtol, atol, max_steps),
+                                     finish_chunk)
         else:
             compile_s = 0.0
             if todo:
@@ -785,7 +829,7 @@ def sweep(
     run_s = time.perf_counter() - t_run0 - compile_s
 
     full = {f: np.concatenate([done[k][f] for k in range(n_chunks)]) for f in _FIELDS}
-    res_shape = (speeds_arr.size, realisations, *batch_shape)
+    res_shape = (speeds_arr.size, realisations, *((n_d,) if several else ()), *batch_shape)
     arrays = {f: full[f].reshape(res_shape) for f in _FIELDS}
     trajectories = None
     if keep:
@@ -799,18 +843,20 @@ def sweep(
         t_end_s=arrays["t_end"],
         num_steps=arrays["num_steps"].astype(np.int64),
         num_rejected=arrays["num_rejected"].astype(np.int64),
-        dims=("speed", "realisation") + tuple(f"param{j}" for j in range(len(batch_shape))),
+        dims=("speed", "realisation") + (("disturbance",) if several else ())
+        + tuple(f"param{j}" for j in range(len(batch_shape))),
         settings=settings,
         compile_s=compile_s,
         run_s=run_s,
         trajectories=trajectories,
+        psi0_rad=psi0_lanes if several else None,
     )
 
 
 def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v, i_r, i_p, n_lanes, chunk_size,
                  todo, scalars, finish_chunk) -> float:
     """Solves the chunks `todo` with the fused strategy; `finish_chunk(k, data)` gets each chunk. Returns compile s."""
-    seed, ts, psi0, rtol, atol, max_steps = scalars
+    seed, ts, psi0_of_lane, rtol, atol, max_steps = scalars
     plan = _lanes.FusedPlan(model, mode, rw, None if n_p == 1 else 0, block, devices)
     per_chunk = chunk_size // block
     n_blocks = -(-n_lanes // block)
@@ -821,7 +867,7 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
         sel = np.arange(b * block, (b + 1) * block)
         sel = np.where(sel < n_lanes, sel, b * block)  # a last, partial block: copies of its own first lane
         p = jax.tree_util.tree_map(lambda a: a[i_p[sel]], flat_params)
-        return p, speeds[i_v[sel]], i_r[sel].astype(np.uint32)
+        return p, speeds[i_v[sel]], i_r[sel].astype(np.uint32), psi0_of_lane[sel]
 
     def on_block(b, data):
         pending[b] = data
@@ -846,7 +892,7 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
     padded[:ts.size] = ts
     host_scalars = (np.uint32(seed), padded, np.int32(ts.size), np.float64(ts[-1]),
                     np.float64(_fused.t1_floor(ts[-1])), np.float64(rtol), np.float64(atol), np.int32(max_steps))
-    return _lanes.run_fused(plan, compiled_for, lane_inputs, blocks, host_scalars, psi0, on_block)
+    return _lanes.run_fused(plan, compiled_for, lane_inputs, blocks, host_scalars, on_block)
 
 
 def _bucket(n: int, smallest: int) -> int:

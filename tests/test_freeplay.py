@@ -193,3 +193,61 @@ def test_stability_reports_inside_and_outside_the_gap(capsys):
     assert rc == 0 and {"critical_speeds_mps", "unstable_intervals_mps", "crossings", "max_real_part"} < set(obj)
     assert obj["freeplay"]["inside_gap"]["unstable_intervals_mps"] == [[lo, pytest.approx(hi, abs=1e-6)]]
     assert obj["unstable_intervals_mps"] == obj["freeplay"]["inside_gap"]["unstable_intervals_mps"]
+
+
+# ----- the disturbance axis of sweep -----------------------------------------------------------------
+def test_sweep_disturbance_axis_is_a_loop_of_single_sweeps(standard_params):
+    speeds = np.array([5.0, 30.0])
+    psi0 = np.array([1e-3, 4e-3, 2e-3])
+    kw = dict(t_final=0.6, window=0.2, progress=False)
+    many = sj.sweep(standard_params, speeds, psi0=psi0, **kw)
+    assert many.dims == ("speed", "realisation", "disturbance") and many.amplitude_rad.shape == (2, 1, 3)
+    assert np.array_equal(many.psi0_rad, psi0) and many.settings["psi0_rad"] == psi0.tolist()
+    for d, x in enumerate(psi0):
+        one = sj.sweep(standard_params, speeds, psi0=float(x), **kw)
+        assert one.psi0_rad is None and one.dims == ("speed", "realisation") and one.settings["psi0_rad"] == x
+        assert "psi0_rad" not in one.to_json_dict()
+        # lanes never share a step, so each disturbance is the very same solve as on its own
+        assert np.array_equal(many.amplitude_rad[:, :, d], one.amplitude_rad)
+        assert np.array_equal(many.num_steps[:, :, d], one.num_steps)
+    # threshold: the smallest |psi0| whose amplitude exceeds the level, by hand
+    level = float(np.sort(many.amplitude_rad[1, 0])[1])  # the middle amplitude at 30 m/s
+    expect = np.min(psi0[many.amplitude_rad[1, 0] > level - 1e-15])
+    got = many.threshold_disturbance(level - 1e-15)
+    assert got[1, 0] == expect and np.isnan(got[0, 0])  # 5 m/s: every disturbance decays
+    obj = many.to_json_dict()
+    assert obj["psi0_rad"] == psi0.tolist() and obj["dims"] == list(many.dims)
+    with pytest.raises(sj.ArgumentError, match="psi0"):
+        sj.sweep(standard_params, speeds, psi0=psi0, strategy="vmap", **kw)
+    with pytest.raises(sj.ArgumentError, match="psi0"):
+        sj.sweep(standard_params, speeds, psi0=np.ones((2, 2)) * 1e-3, **kw)
+    with pytest.raises(sj.ArgumentError, match="psi0"):
+        sj.sweep(standard_params, speeds, psi0=[1e-3, math.nan], **kw)
+
+
+def test_cli_sweep_psi0_list(tmp_path, capsys):
+    import csv
+    import json
+
+    from shimmy_jax.cli import main
+
+    argv = ["sweep", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--v-min", "5", "--v-max", "30",
+            "--n-v", "2", "--t-final", "0.6", "--window", "0.2", "--no-progress", "--json"]
+    assert main(argv + ["--psi0", "0.001,0.004", "--threshold-amplitude", "0.005", "--out", str(tmp_path / "a")]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["psi0_rad"] == [0.001, 0.004] and obj["dims"] == ["speed", "realisation", "disturbance"]
+    assert obj["threshold_amplitude_rad"] == 0.005
+    amp = np.array(obj["amplitude_rad"])[:, 0, :]
+    assert np.all(amp[0] < 0.005) and np.all(amp[1] > 0.005)  # decays at 5 m/s, grows at 30 m/s
+    assert obj["threshold_psi0_rad"] == [[None], [0.001]]
+    with (tmp_path / "a" / "amplitudes.csv").open(newline="") as fh:
+        rows = list(csv.reader(fh))
+    assert rows[0][3] == "psi0 [rad]" and len(rows) == 1 + 2 * 2
+    assert main(argv + ["--psi0", "0.004", "--out", str(tmp_path / "b")]) == 0
+    single = json.loads(capsys.readouterr().out)
+    assert "psi0_rad" not in single and "threshold_psi0_rad" not in single
+    assert [r[4] for r in rows[1:] if r[3] == "0.004"] == [repr(a[0]) for a in single["amplitude_rad"]]
+    assert main(argv + ["--psi0", "0.001,", "--out", str(tmp_path / "c")]) == 2
+    assert "--psi0" in capsys.readouterr().err
+    assert main(argv + ["--psi0", "0.001,0.002", "--strategy", "lockstep", "--out", str(tmp_path / "d")]) == 2
+    assert "--psi0" in capsys.readouterr().err
