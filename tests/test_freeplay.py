@@ -251,3 +251,25 @@ def test_cli_sweep_psi0_list(tmp_path, capsys):
     assert "--psi0" in capsys.readouterr().err
     assert main(argv + ["--psi0", "0.001,0.002", "--strategy", "lockstep", "--out", str(tmp_path / "d")]) == 2
     assert "--psi0" in capsys.readouterr().err
+
+
+# ----- gradients ---------------------------------------------------------------------------------------
+def test_amplitude_gradient_wrt_new_terms_matches_finite_differences(standard_params):
+    """d A / d p of the steady amplitude (peak |psi| over the window) through the solve, against central
+    differences with a relative step 1e-4 (tolerances 1e-10: the solver's noise stays near 1e-6 of A)."""
+    from shimmy_jax._gradients import AmplitudeSettings, amplitude, amplitude_gradients
+
+    settings = AmplitudeSettings(t_final=0.6, window=0.2, rtol=1e-10, atol=1e-12, measure="steady", psi0=0.01)
+    p = standard_params.replace(C_psi2=0.5, M_friction=3.0, friction_smoothing=0.05, psi_freeplay=0.002)
+    keys = ("C_psi2", "M_friction", "psi_freeplay")
+    r = amplitude_gradients(p, (30.0,), wrt=keys, settings=settings, mode="forward")
+    assert r.ok
+    A = float(r.amplitude_rad[0, 0])
+    assert A > settings.psi0  # inside the band: it grows
+    for j, k in enumerate(keys):
+        x = float(getattr(p, k))
+        h = 1e-4 * x
+        fd = (float(amplitude(p.replace(**{k: x + h}), 30.0, settings=settings))
+              - float(amplitude(p.replace(**{k: x - h}), 30.0, settings=settings))) / (2 * h)
+        assert fd != 0.0
+        assert abs(r.gradient[0, 0, j] - fd) <= 2e-4 * abs(fd) + 1e-7 * A / x, (k, r.gradient[0, 0, j], fd)
