@@ -119,12 +119,49 @@ class CycleBranch:
     def stable(self) -> np.ndarray:
         return np.array([c.stable for c in self.cycles])
 
+    def fold_points(self) -> list[dict]:
+        """The folds: where the branch turns back in the parameter (the edge of a bistable band).
+
+        Each: `index` (into `cycles`), `value` (the parameter at the turning point, m/s for speed),
+        `amplitude_rad`, `stable` (of the cycle at the index) and `stable_side` ("larger" or
+        "smaller" amplitude, or None where both sides have the same stability).
+        """
+        out = []
+        for i in self.folds:
+            amp, st = self.amplitude_rad, self.stable
+            stable_side = None
+            if st[i - 1] != st[i + 1]:
+                stable_side = "larger" if (amp[i + 1] > amp[i - 1]) == bool(st[i + 1]) else "smaller"
+            out.append({"index": int(i), "value": float(self.values[i]), "amplitude_rad": float(amp[i]),
+                        "stable": bool(st[i]), "stable_side": stable_side})
+        return out
+
+    def segments(self) -> list[dict]:
+        """Stretches of the branch with one stability: `stable`, `from_index`, `to_index`, `from_value`,
+        `to_value`, and the amplitude range `amplitude_rad` [min, max]."""
+        out = []
+        st = self.stable
+        start = 0
+        for i in range(1, len(st) + 1):
+            if i == len(st) or st[i] != st[start]:
+                amp = self.amplitude_rad[start:i]
+                out.append({"stable": bool(st[start]), "from_index": start, "to_index": i - 1,
+                            "from_value": float(self.values[start]), "to_value": float(self.values[i - 1]),
+                            "amplitude_rad": [float(np.min(amp)), float(np.max(amp))]})
+                start = i
+        return out
+
     def to_json(self) -> dict:
         return {
             "speed_mps": [float(v) for v in self.values],
             "amplitude_rad": [float(a) for a in self.amplitude_rad],
             "period_s": [float(t) for t in self.period_s],
             "stable": [bool(s) for s in self.stable],
+            "parameter": self.parameter,
+            "folds": self.fold_points(),
+            "segments": self.segments(),
+            "period_doublings": [int(i) for i in self.period_doublings],
+            "end_reasons": list(self.end_reasons),
         }
 
 
@@ -389,6 +426,7 @@ def continue_cycles(
     tol: float = 1e-9,
     max_steps: int = 20_000,
     progress=None,
+    psi0: float = 0.01,
 ) -> CycleBranch:
     """Follows the branch of cycles through `start` in both directions by pseudo-arclength.
 
@@ -407,9 +445,14 @@ def continue_cycles(
             the orbit passes through the equilibrium: it has reached a Hopf point.
         rtol, atol, tol, max_steps: flow tolerances, Newton tolerance, per-period step limit.
         progress: optional callable(points_done) for progress reporting.
+        psi0: initial displacement of the angle (rad) of the time simulation that gives the first
+            cycle's guess. Outside a linearly unstable band (a bistable band: friction, freeplay) only
+            a large enough disturbance reaches the stable cycle.
 
     Returns:
-        `CycleBranch`, ordered from one end of the branch to the other.
+        `CycleBranch`, ordered from one end of the branch to the other. Folds (the branch turning
+        back in the parameter: the edges of bistable bands, where a stable and an unstable cycle
+        meet) are in `folds`; `segments()` gives the stable and unstable stretches.
     """
     model = NLG5() if model is None else model
     params = model.Params.defaults() if params is None else params
@@ -425,7 +468,9 @@ def continue_cycles(
         raise ArgumentError("max_points", max_points, "an integer >= 3")
     V0 = float(start) if parameter == "speed" else float(V)
     p0 = params if parameter == "speed" else params.replace(**{parameter: start})
-    first = find_cycle(p0, V0, model=model, rtol=rtol, atol=atol, tol=tol, max_steps=max_steps)
+    psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+    guess = cycle_guess_from_simulation(p0, V0, model=model, psi0=psi0)
+    first = find_cycle(p0, V0, model=model, guess=guess, rtol=rtol, atol=atol, tol=tol, max_steps=max_steps)
     if not first.converged:
         raise ArgumentError("start", start, "a value at which a shimmy cycle exists",
                             "the shooting method did not converge there")

@@ -273,3 +273,40 @@ def test_amplitude_gradient_wrt_new_terms_matches_finite_differences(standard_pa
               - float(amplitude(p.replace(**{k: x - h}), 30.0, settings=settings))) / (2 * h)
         assert fd != 0.0
         assert abs(r.gradient[0, 0, j] - fd) <= 2e-4 * abs(fd) + 1e-7 * A / x, (k, r.gradient[0, 0, j], fd)
+
+
+# ----- cycles -----------------------------------------------------------------------------------------
+@pytest.mark.slow
+def test_freeplay_cycle_by_shooting_is_the_end_of_a_long_simulation():
+    """Table 1 (linearly stable) with 0.5 deg of half gap at 20 m/s: a stable cycle just outside the gap."""
+    b = math.radians(0.5)
+    p = NLG5Params.defaults().replace(psi_freeplay=b)
+    cyc = sj.find_cycle(p, 20.0)
+    assert cyc.converged and cyc.stable
+    run = sj.simulate(p, 20.0, psi0=3 * b, t_final=6.0, dt_save=1e-4, rtol=1e-10, atol=1e-13)
+    tail = run.ts > 5.0
+    assert cyc.amplitude_rad == pytest.approx(np.max(np.abs(run["psi"][tail])), rel=1e-4)
+    psi = run["psi"]
+    up = np.flatnonzero(tail[1:] & (psi[:-1] < 0) & (psi[1:] >= 0))
+    assert cyc.period_s == pytest.approx(np.mean(np.diff(run.ts[up])), rel=1e-3)
+    assert 1.0 < cyc.amplitude_rad / b < 1.5
+
+
+@pytest.mark.slow
+def test_friction_folds_sit_where_the_threshold_disturbance_changes(standard_params):
+    """The standard case with 3 N m of friction is linearly stable at every speed, yet a stable cycle
+    exists between two folds; just inside a fold a large disturbance shimmies and a small one dies,
+    just outside it every disturbance dies."""
+    p = standard_params.replace(M_friction=3.0)
+    assert sj.critical_speeds(sj.NLG5(), p, 0.5, 90.0).report().unstable_intervals_mps == []
+    br = sj.continue_cycles(p, 30.0, v_min=0.5, v_max=90.0, psi0=0.05, max_points=80)
+    folds = br.fold_points()
+    assert len(folds) == 2 and all(f["stable_side"] == "larger" for f in folds)
+    lo, hi = sorted(f["value"] for f in folds)
+    assert any(s["stable"] for s in br.segments()) and any(not s["stable"] for s in br.segments())
+    speeds = np.array([lo - 1.5, lo + 1.5, hi - 1.5, hi + 1.5])
+    r = sj.sweep(p, speeds, t_final=4.0, window=0.5, psi0=np.array([1e-3, 0.1]), progress=False)
+    amp = r.amplitude_rad[:, 0, :]
+    assert np.all(amp[:, 0] < 1e-4)  # the small disturbance dies everywhere
+    assert amp[0, 1] < 1e-3 and amp[3, 1] < 1e-3  # outside the folds: so does the large one
+    assert amp[1, 1] > 0.02 and amp[2, 1] > 0.02  # inside: the large one shimmies
