@@ -304,9 +304,12 @@ def test_friction_folds_sit_where_the_threshold_disturbance_changes(standard_par
     assert len(folds) == 2 and all(f["stable_side"] == "larger" for f in folds)
     lo, hi = sorted(f["value"] for f in folds)
     assert any(s["stable"] for s in br.segments()) and any(not s["stable"] for s in br.segments())
-    speeds = np.array([lo - 1.5, lo + 1.5, hi - 1.5, hi + 1.5])
-    r = sj.sweep(p, speeds, t_final=4.0, window=0.5, psi0=np.array([1e-3, 0.1]), progress=False)
+    smallest_stable = min(s["amplitude_rad"][0] for s in br.segments() if s["stable"])
+    speeds = np.array([lo - 2.0, lo + 2.0, hi - 2.0, hi + 2.0])
+    r = sj.sweep(p, speeds, t_final=5.0, window=0.5, psi0=np.array([1e-3, 0.1]), progress=False)
     amp = r.amplitude_rad[:, 0, :]
-    assert np.all(amp[:, 0] < 1e-4)  # the small disturbance dies everywhere
-    assert amp[0, 1] < 1e-3 and amp[3, 1] < 1e-3  # outside the folds: so does the large one
-    assert amp[1, 1] > 0.02 and amp[2, 1] > 0.02  # inside: the large one shimmies
+    assert np.all(amp[:, 0] < 1e-4), amp  # the small disturbance dies everywhere
+    # Outside the folds the large one dies too (slowly so near a fold: the cycle's ghost), far below any
+    # stable cycle; inside, it ends on the stable cycle.
+    assert amp[0, 1] < 0.5 * smallest_stable and amp[3, 1] < 0.5 * smallest_stable, (amp, smallest_stable)
+    assert amp[1, 1] > smallest_stable and amp[2, 1] > smallest_stable, (amp, smallest_stable)

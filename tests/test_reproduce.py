@@ -36,7 +36,9 @@ def test_cycles_command_json(tmp_path, capsys):
     assert set(obj) == {"hopf_speeds_mps", "branches"}
     assert len(obj["hopf_speeds_mps"]) == 2 and abs(obj["hopf_speeds_mps"][0] - 10.25) < 0.01
     br = obj["branches"][0]
-    assert set(br) == {"speed_mps", "amplitude_rad", "period_s", "stable"}
+    assert set(br) == {"speed_mps", "amplitude_rad", "period_s", "stable", "parameter", "folds", "segments",
+                       "period_doublings", "end_reasons"}
+    assert br["folds"] == [] and len(br["segments"]) == 1 and br["segments"][0]["stable"]
     assert len(br["speed_mps"]) == len(br["amplitude_rad"]) == len(br["stable"]) <= 30
     assert max(br["amplitude_rad"]) > 0.1 and all(br["stable"])
     assert (tmp_path / "c" / "bifurcation.png").exists()

@@ -1,0 +1,10 @@
+"""Study `freeplay`: see `shimmy_jax/studies/freeplay.py`.
+
+Run as a script (`python studies/freeplay.py --out DIR [--quick] [--force]`) or as
+`shimmy-jax reproduce --only freeplay --out DIR`.
+"""
+
+from shimmy_jax.studies import main_script
+
+if __name__ == "__main__":
+    raise SystemExit(main_script("freeplay"))
