@@ -53,6 +53,7 @@ from ._stability import StabilityMap as StabilityMap
 from ._stability import StabilityReport as StabilityReport
 from ._stability import critical_speed_sensitivities as critical_speed_sensitivities
 from ._stability import critical_speeds as critical_speeds
+from ._stability import freeplay_linearisations as freeplay_linearisations
 from ._stability import hopf_curve as hopf_curve
 from ._stability import linearise as linearise
 from ._stability import modes as modes

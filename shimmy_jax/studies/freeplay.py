@@ -84,7 +84,7 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     folds = branch.fold_points() if branch is not None else []
 
     # 4: the damper: smallest C_psi with every amplitude over 1-80 m/s below LIMIT
-    n_c, n_dv = (6, 8) if quick else (16, 40)
+    n_c, n_dv = (6, 8) if quick else (12, 30)
     c_values = np.geomspace(15.0, 2000.0, n_c)
     d_speeds = np.linspace(1.0, 80.0, n_dv)
     gear = table1.replace(psi_freeplay=GAP_FOR_DAMPER)
