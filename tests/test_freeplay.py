@@ -313,3 +313,20 @@ def test_friction_folds_sit_where_the_threshold_disturbance_changes(standard_par
     # stable cycle; inside, it ends on the stable cycle.
     assert amp[0, 1] < 0.5 * smallest_stable and amp[3, 1] < 0.5 * smallest_stable, (amp, smallest_stable)
     assert amp[1, 1] > smallest_stable and amp[2, 1] > smallest_stable, (amp, smallest_stable)
+
+
+def test_amplitude_objective_tunes_the_quadratic_damper(standard_params):
+    """robust_minimise (the amplitude objective) with C_psi2 free, on a gear with every new term set:
+    every step lowers the amplitude, by raising C_psi2 (more damping, less shimmy)."""
+    from shimmy_jax._gradients import AmplitudeSettings
+    from shimmy_jax._optimise import robust_minimise
+
+    p = standard_params.replace(M_friction=1.0, C_psi2=1.0, psi_freeplay=0.002)
+    settings = AmplitudeSettings(t_final=0.6, window=0.2, psi0=0.01, rtol=1e-7, atol=1e-9, measure="steady")
+    r = robust_minimise(sj.NLG5(), p, [30.0], [sj.FlatRunway()], {"C_psi2": (0.5, 500.0)}, settings=settings,
+                        iterations=3, learning_rate=0.5)
+    objective = [e["objective"] for e in r.log]
+    c2 = [e["C_psi2"] for e in r.log]
+    assert not any(e["skipped"] for e in r.log)
+    assert np.all(np.diff(objective) < 0) and np.all(np.diff(c2) > 0), (objective, c2)
+    assert r.objective_after < 0.75 * r.objective_before

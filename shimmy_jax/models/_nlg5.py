@@ -244,8 +244,11 @@ class NLG5(GearModel):
         F_R, F_v = self.tire_force(p, lam, psi, x_t, q)
         s = 1.0 if self.variant == "reference" else -1.0  # sign of the tire-force terms
 
+        # The real-gear terms as one torque, exactly 0 with the default keys: K_psi d(psi) = K_psi psi +
+        # K_psi (d(psi) - psi). Kept apart so that the default sum is today's, term for term.
+        nonlinear = torsion_losses(p, dpsi) + p.K_psi * (dead_zone(p, psi) - psi)
         ddpsi = (
-            -p.C_psi * dpsi - torsion_losses(p, dpsi) - p.K_psi * dead_zone(p, psi) - g * dx_t
+            -p.C_psi * dpsi - p.K_psi * psi - g * dx_t - nonlinear
             + s * F_R * (p.R * p.tau + p.n) + F_v * p.A * p.tau
         ) / p.I_z
         dddelta = (
