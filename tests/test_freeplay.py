@@ -330,3 +330,28 @@ def test_amplitude_objective_tunes_the_quadratic_damper(standard_params):
     assert not any(e["skipped"] for e in r.log)
     assert np.all(np.diff(objective) < 0) and np.all(np.diff(c2) > 0), (objective, c2)
     assert r.objective_after < 0.75 * r.objective_before
+
+
+def test_cli_cycles_start_checked_before_any_work(capsys):
+    from shimmy_jax.cli import main
+
+    assert main(["cycles", "--start", "95", "--v-max", "90"]) == 2
+    err = capsys.readouterr().err
+    assert "--start" in err and "95" in err
+    assert main(["cycles", "--psi0", "abc"]) == 2
+    assert "--psi0" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_cli_cycles_start_in_a_linearly_stable_band(tmp_path, capsys):
+    import json
+
+    from shimmy_jax.cli import main
+
+    rc = main(["cycles", "--set", "K_psi=20000", "--set", "C_psi=15", "--set", "M_friction=3", "--load-rule",
+               "--start", "30", "--psi0", "0.05", "--max-points", "12", "--json", "--out", str(tmp_path / "c")])
+    obj = json.loads(capsys.readouterr().out)
+    assert rc == 0 and obj["hopf_speeds_mps"] == []
+    br, = obj["branches"]
+    assert br["segments"][0]["stable"] and 0.1 < max(br["amplitude_rad"]) < 0.2
+    assert json.loads((tmp_path / "c" / "cycles.json").read_text()) == obj
