@@ -69,6 +69,7 @@ nav:
       - Sweeps: sweeps.md
       - Stability: stability.md
       - Limit cycles: cycles.md
+      - Freeplay, friction, dampers: freeplay.md
       - Gradients and design: optimisation.md
       - Calibration: calibration.md
       - The paper, reproduced: reproduction.md
@@ -77,6 +78,7 @@ nav:
       - Quickstart: notebooks/01_quickstart.ipynb
       - Stability: notebooks/02_stability.ipynb
       - Damper tuning: notebooks/03_damper_tuning.ipynb
+      - Freeplay: notebooks/04_freeplay.ipynb
   - API reference:
       - Simulation: reference/simulation.md
       - Sweeps: reference/sweeps.md
