@@ -589,6 +589,7 @@ def sweep(
     if not isinstance(params, model.Params):
         raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
     params.validate()
+    model = model.specialise(params)  # terms that vanish for these parameters are not traced
     speeds_arr = np.atleast_1d(model.check_speed(speeds, "speeds")).astype(np.float64)
     if speeds_arr.ndim != 1:
         raise ArgumentError("speeds", f"shape {speeds_arr.shape}", "a 1-D array of speeds (m/s)")

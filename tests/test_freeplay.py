@@ -84,6 +84,22 @@ def test_default_keys_leave_the_vector_field_unchanged():
         np.testing.assert_allclose(ours, rhs(0.1, y, old, 30.0), rtol=1e-13, atol=1e-13)
 
 
+@pytest.mark.parametrize("variant", ["reference", "printed"])
+def test_specialised_model_is_the_same_equations(variant):
+    """`specialise` drops the real-gear terms only where every parameter set has none, and then the
+    vector field is the general one bit for bit (the sweeps solve the specialised model)."""
+    model = sj.NLG5(variant=variant)
+    params = NLG5Params.from_dict(STANDARD)
+    lean = model.specialise(params)
+    assert lean.real_gear is False and model.real_gear is True
+    for y in _random_states(4):
+        np.testing.assert_array_equal(np.asarray(lean.rhs(0.1, jnp.asarray(y), params, 30.0, sj.FlatRunway())),
+                                      np.asarray(model.rhs(0.1, jnp.asarray(y), params, 30.0, sj.FlatRunway())))
+    for key in ("psi_freeplay", "M_friction", "C_psi2"):
+        batch = params.replace(**{key: jnp.asarray([0.0, 1e-3])})  # one set of the batch has the term
+        assert model.specialise(batch) is model
+
+
 def test_dead_zone_limits_and_slope():
     b, eps = 0.01, 1e-5
     p = NLG5Params.defaults().replace(psi_freeplay=b, freeplay_smoothing=eps)

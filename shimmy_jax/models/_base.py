@@ -91,6 +91,16 @@ class GearModel(eqx.Module):
         """
         del params
 
+    def specialise(self, params: Parameters) -> GearModel:
+        """The model to solve `params` with: the same equations, with terms that vanish for these
+        (concrete) values left out when the solve is traced (less work per step, the same numbers).
+
+        The engines call it on concrete parameters before they compile (sweeps); the model itself
+        stays general for gradients and for traced parameters. Default: `self`.
+        """
+        del params
+        return self
+
     # ----- shared behaviour ---------------------------------------------------------------
     def check_speed(self, V, name: str = "V"):
         """Checks forward speed(s) eagerly: `speed_kind` and V <= `max_speed` (300 m/s, see `MAX_SPEED`).

@@ -39,11 +39,13 @@ which is psi exactly when b = 0 (`dead_zone`).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import ClassVar
 
 import equinox as eqx
 import jax.numpy as jnp
+import numpy as np
 from jaxtyping import Array, Float
 
 from .._params import G_STANDARD, Parameters, ParamInfo
@@ -216,12 +218,20 @@ class NLG5(GearModel):
     }
 
     variant: str = eqx.field(static=True, default="reference")
+    real_gear: bool = eqx.field(static=True, default=True)
+    """Whether eq. (5) carries the freeplay, friction and quadratic-damper terms (`specialise` turns
+    them off for parameters where they all vanish: the same numbers with less work per step)."""
 
     def __check_init__(self):
         if self.variant not in VARIANTS:
             from .._errors import ArgumentError
 
             raise ArgumentError("variant", self.variant, " or ".join(VARIANTS))
+
+    def specialise(self, params: NLG5Params) -> NLG5:
+        """Without the real-gear terms where no parameter set has freeplay, friction or a quadratic damper."""
+        vanish = all(np.all(np.asarray(getattr(params, k)) == 0) for k in ("psi_freeplay", "M_friction", "C_psi2"))
+        return dataclasses.replace(self, real_gear=False) if vanish and self.real_gear else self
 
     def tire_force(self, p: NLG5Params, lam, psi, x_t, q):
         """Lateral tire force F_R (N) and dynamic vertical force F_v (N)."""
@@ -244,13 +254,12 @@ class NLG5(GearModel):
         F_R, F_v = self.tire_force(p, lam, psi, x_t, q)
         s = 1.0 if self.variant == "reference" else -1.0  # sign of the tire-force terms
 
-        # The real-gear terms as one torque, exactly 0 with the default keys: K_psi d(psi) = K_psi psi +
-        # K_psi (d(psi) - psi). Kept apart so that the default sum is today's, term for term.
-        nonlinear = torsion_losses(p, dpsi) + p.K_psi * (dead_zone(p, psi) - psi)
-        ddpsi = (
-            -p.C_psi * dpsi - p.K_psi * psi - g * dx_t - nonlinear
-            + s * F_R * (p.R * p.tau + p.n) + F_v * p.A * p.tau
-        ) / p.I_z
+        torque = -p.C_psi * dpsi - p.K_psi * psi - g * dx_t
+        if self.real_gear:
+            # The real-gear terms as one torque, exactly 0 with the default keys: K_psi d(psi) = K_psi psi +
+            # K_psi (d(psi) - psi). Kept apart so that the default sum is today's, term for term.
+            torque = torque - (torsion_losses(p, dpsi) + p.K_psi * (dead_zone(p, psi) - psi))
+        ddpsi = (torque + s * F_R * (p.R * p.tau + p.n) + F_v * p.A * p.tau) / p.I_z
         dddelta = (
             -p.C_delta * ddelta - p.K_delta * delta - g * dx_t
             + p.F_z * e_eff(p) * jnp.sin(theta)
