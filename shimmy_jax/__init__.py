@@ -36,6 +36,8 @@ from ._params import G_STANDARD as G_STANDARD
 from ._params import Parameters as Parameters
 from ._params import ParamInfo as ParamInfo
 from ._presets import preset as preset
+from ._rollout import RolloutResult as RolloutResult
+from ._rollout import rollout as rollout
 from ._runway import FlatRunway as FlatRunway
 from ._runway import HarmonicRunway as HarmonicRunway
 from ._runway import MeasuredRunway as MeasuredRunway
@@ -47,6 +49,11 @@ from ._simulate import SimulationResult as SimulationResult
 from ._simulate import SolveOutput as SolveOutput
 from ._simulate import simulate as simulate
 from ._simulate import solve as solve
+from ._speed import LinearSpeed as LinearSpeed
+from ._speed import SpeedProfile as SpeedProfile
+from ._speed import TabulatedSpeed as TabulatedSpeed
+from ._speed import constant_speed as constant_speed
+from ._speed import linear_speed as linear_speed
 from ._stability import CriticalSpeeds as CriticalSpeeds
 from ._stability import Modes as Modes
 from ._stability import StabilityMap as StabilityMap

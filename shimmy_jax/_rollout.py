@@ -1,0 +1,477 @@
+"""Runs at changing speed: landing rollouts and take-off runs (`rollout`).
+
+The models take a constant speed V in their arguments and read the runway at V t. A run at
+speed V(t) passes them, at each time t, the speed V(t) and a runway adapter (`AtDistance`)
+that returns the wrapped runway's profile at the distance run x(t) whatever position the model
+asks for. So the model sees q = q(x(t)) and, since it forms dq/dt = V dq/dx with V = V(t),
+dq/dt = V(t) q'(x(t)), as the spec's "Changing speed" section requires; every other V in the
+equations (gyroscopic coefficient, tire lag) is V(t) too. With a constant profile the adapter
+returns exactly the value the model would have read (x = V0 t), so the vector field is unchanged.
+
+`rollout` checks its arguments eagerly, then solves every (profile, realisation, parameter set)
+lane in one `jax.vmap` of a Diffrax Dopri5 solve with a PID step-size controller (the solver of
+`simulate`), and measures per lane the peak |psi| and the onset and decay of shimmy.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import math
+import time
+from pathlib import Path
+
+import diffrax
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from . import _interrupts
+from ._errors import ArgumentError
+from ._jit import compiled_for
+from ._metrics import steady_amplitude
+from ._params import Parameters, check_arg
+from ._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
+from ._simulate import (
+    DEFAULT_PSI0,
+    MAX_STEPS_ESTIMATE,
+    STATUS_MESSAGES,
+    STATUS_NAMES,
+    _status_code,
+    check_tolerances,
+    default_max_steps,
+)
+from ._speed import LinearSpeed, SpeedProfile, TabulatedSpeed, linear_speed
+from .models import NLG5, GearModel
+
+__all__ = ["RolloutResult", "rollout", "rollout_core", "AtDistance", "peak_amplitude", "DEFAULT_THRESHOLD",
+           "check_rollout_args"]
+
+DEFAULT_THRESHOLD = 0.01
+"""Shimmy threshold on |psi - psi_eq|, rad."""
+
+DEFAULT_DT_SAVE = 1e-3
+"""Default spacing of the saved time history, s (about 30 samples per period at the 30 Hz shimmy of the
+calibrated gear; the peak is refined by a parabolic vertex, see `steady_amplitude`)."""
+
+DEFAULT_RTOL = 1e-6
+DEFAULT_ATOL = 1e-9
+
+
+class AtDistance(Runway):
+    """A runway read at a fixed distance `x` whatever position it is asked for.
+
+    Built inside the vector field at each time t with x = x(t), the distance run: a model that
+    evaluates `runway.profile(V t)` then gets the wrapped runway at x(t). Exact for every profile
+    (no approximation of x(t) by V(t) t).
+    """
+
+    runway: Runway
+    x: jax.Array
+
+    def profile(self, x):
+        del x
+        return self.runway.profile(self.x)
+
+
+class _Field(eqx.Module):
+    model: GearModel
+
+    def __call__(self, t, y, args):
+        params, profile, runway = args
+        V = profile.speed(t)
+        return self.model.vector_field(t, y, (params, V, AtDistance(runway, profile.distance(t))))
+
+
+def rollout_core(model: GearModel, params: Parameters, profile: SpeedProfile, runway: Runway, y0, ts, *,
+                 rtol, atol, max_steps: int, adjoint=None):
+    """One run along `profile` from `ts[0]` to `ts[-1]`, saving on `ts`. Jittable and differentiable.
+
+    Returns:
+        (ys (n_save, n_states), NaN past a failure; t_end, s; status code (`STATUS_NAMES`); steps).
+    """
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(_Field(model)), diffrax.Dopri5(), t0=ts[0], t1=ts[-1], dt0=None,
+        y0=jnp.asarray(y0, jnp.float64), args=(params, profile, runway),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)), throw=False)
+    ys = sol.ys[0]
+    t_end = sol.ts[1][-1]
+    status = _status_code(sol.result, jnp.where((ts <= t_end)[:, None], ys, 0.0))
+    ys = jnp.where((ts <= t_end)[:, None] & ~jnp.all(jnp.isinf(ys), axis=-1, keepdims=True), ys, jnp.nan)
+    return ys, t_end, status, sol.stats["num_steps"]
+
+
+def peak_amplitude(samples, equilibrium=0.0):
+    """The peak |psi - psi_eq| of a run: the largest sample refined by the vertex of the parabola
+    through it and its two neighbours (`steady_amplitude` over the whole run).
+
+    Differentiable wherever the largest sample does not change; where it changes the refined value
+    is continuous (both neighbouring vertices give the same peak to O((2 pi f dt)^4)), which is what
+    makes its gradient agree with finite differences.
+    """
+    return steady_amplitude(samples, equilibrium)
+
+
+@eqx.filter_jit
+def _batch(model, params, profile, runways, y0s, ts, rtol, atol, max_steps):
+    """Every (profile, realisation, parameter set) lane: nested vmaps of `rollout_core`."""
+    n_rw = jax.tree_util.tree_leaves(runways)[0].shape[0] if jax.tree_util.tree_leaves(runways) else 1
+
+    def lane(pr, rw, p, y0):
+        return rollout_core(model, p, pr, rw, y0, ts, rtol=rtol, atol=atol, max_steps=max_steps)
+
+    def over_params(pr, rw, y0p):
+        return jax.vmap(lambda p, y0: lane(pr, rw, p, y0))(params, y0p)
+
+    def over_runways(pr, y0p):
+        if jax.tree_util.tree_leaves(runways):
+            return jax.vmap(lambda rw: over_params(pr, rw, y0p))(runways)
+        return jax.vmap(lambda _: over_params(pr, runways, y0p))(jnp.arange(n_rw))
+
+    return jax.vmap(over_runways)(profile, y0s)
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutResult:
+    """The outcome of `rollout`: one run per (profile, realisation, parameter set), as NumPy arrays.
+
+    Axes: P profiles (decelerations), R runway realisations, S parameter sets.
+
+    Attributes:
+        model: model name.
+        ts: save times, s, shape (n_save,).
+        speed_mps: V(t) of each profile on `ts`, m/s, shape (P, n_save).
+        distance_m: x(t) of each profile on `ts`, m, shape (P, n_save).
+        ys: states, shape (P, R, S, n_save, n_states); NaN past a failure.
+        state_names, state_units: names and units of the states.
+        decel_mps2: deceleration of each profile, m/s^2 (> 0 slows down, < 0 accelerates; NaN for a
+            tabulated profile), shape (P,).
+        threshold_rad: the shimmy threshold on |psi - psi_eq|, rad.
+        psi_eq_rad: the straight-running angle psi_eq the threshold is measured from, shape (S,).
+        max_amplitude_rad: peak |psi - psi_eq| (`peak_amplitude`), shape (P, R, S); NaN for a run
+            without a finite sample.
+        t_onset_s, t_decay_s: the first and the last time at which |psi - psi_eq| exceeds the
+            threshold (linear interpolation between samples), s; NaN where it never does.
+        v_onset_mps, v_decay_mps: the speeds V at those times, m/s (NaN where never).
+        above_at_end: True where |psi - psi_eq| still exceeds the threshold at the last sample (the
+            shimmy had not decayed: `t_decay_s` is then the end of the run).
+        status: status code per run (index into `STATUS_NAMES`), shape (P, R, S).
+        t_end_s: time at which each solve stopped, s.
+        num_steps: solver steps per run.
+        settings: the run's settings (tolerances, grid, runway, seed, ...).
+        compile_s, run_s: wall times of compilation (0 when reused) and of the solves, s.
+    """
+
+    model: str
+    ts: np.ndarray
+    speed_mps: np.ndarray
+    distance_m: np.ndarray
+    ys: np.ndarray
+    state_names: tuple
+    state_units: tuple
+    decel_mps2: np.ndarray
+    threshold_rad: float
+    psi_eq_rad: np.ndarray
+    max_amplitude_rad: np.ndarray
+    t_onset_s: np.ndarray
+    t_decay_s: np.ndarray
+    v_onset_mps: np.ndarray
+    v_decay_mps: np.ndarray
+    above_at_end: np.ndarray
+    status: np.ndarray
+    t_end_s: np.ndarray
+    num_steps: np.ndarray
+    settings: dict
+    compile_s: float = float("nan")
+    run_s: float = float("nan")
+
+    @property
+    def angle(self) -> np.ndarray:
+        """psi (the model's shimmy angle) of every run, rad, shape (P, R, S, n_save)."""
+        return self.ys[..., self.state_names.index(self.settings["angle"])]
+
+    @property
+    def ok(self) -> bool:
+        return bool(np.all(self.status == 0))
+
+    def runs(self) -> list[dict]:
+        """One dict per run (profile-major, then realisation, then parameter set), NaN for missing values."""
+        out = []
+        P, R, S = self.status.shape
+        for i in range(P):
+            for r in range(R):
+                for s in range(S):
+                    out.append({
+                        "decel_mps2": float(self.decel_mps2[i]),
+                        "max_amplitude_rad": float(self.max_amplitude_rad[i, r, s]),
+                        "t_onset_s": float(self.t_onset_s[i, r, s]),
+                        "t_decay_s": float(self.t_decay_s[i, r, s]),
+                        "v_onset_mps": float(self.v_onset_mps[i, r, s]),
+                        "v_decay_mps": float(self.v_decay_mps[i, r, s]),
+                        "status": STATUS_NAMES[int(self.status[i, r, s])],
+                    })
+        return out
+
+    def to_csv(self, path: str | Path) -> Path:
+        """The time history: t, then V and x of each profile, then psi of each run (p, r, s) as columns."""
+        path = Path(path)
+        P, R, S = self.status.shape
+        psi = self.angle
+        with path.open("w", newline="", encoding="utf-8") as fh:
+            w = csv.writer(fh)
+            head = ["t [s]"] + [f"V[{i}] [m/s]" for i in range(P)] + [f"x[{i}] [m]" for i in range(P)]
+            head += [f"psi[{i},{r},{s}] [rad]" for i in range(P) for r in range(R) for s in range(S)]
+            w.writerow(head)
+            cols = [self.ts] + list(self.speed_mps) + list(self.distance_m) + \
+                [psi[i, r, s] for i in range(P) for r in range(R) for s in range(S)]
+            for row in np.column_stack(cols):
+                w.writerow([repr(float(v)) for v in row])
+        return path
+
+    def summary(self) -> str:
+        lines = []
+        for run in self.runs():
+            def f(v, unit, scale=1.0):
+                return "never" if not math.isfinite(v) else f"{v * scale:.4g} {unit}"
+            lines.append(f"decel {run['decel_mps2']:.4g} m/s^2: max|psi| {f(run['max_amplitude_rad'], 'rad')}, "
+                         f"onset {f(run['t_onset_s'], 's')} at {f(run['v_onset_mps'], 'km/h', 3.6)}, "
+                         f"decay {f(run['t_decay_s'], 's')} at {f(run['v_decay_mps'], 'km/h', 3.6)}, "
+                         f"status {run['status']}")
+        lines.append(f"compile {self.compile_s:.3g} s, run {self.run_s:.3g} s")
+        return "\n".join(lines)
+
+
+def _crossings(ts, d, thr):
+    """First and last crossing times of |d| > thr along the last axis (linear interpolation), NaN if never."""
+    a = np.abs(d)
+    above = a > thr
+    first = np.full(a.shape[:-1], np.nan)
+    last = np.full(a.shape[:-1], np.nan)
+    end = np.zeros(a.shape[:-1], bool)
+    for idx in np.ndindex(a.shape[:-1]):
+        row, ab = a[idx], above[idx]
+        hits = np.flatnonzero(ab)
+        if hits.size == 0:
+            continue
+        i, j = hits[0], hits[-1]
+        if i == 0:
+            first[idx] = ts[0]
+        else:
+            first[idx] = ts[i - 1] + (thr - row[i - 1]) / (row[i] - row[i - 1]) * (ts[i] - ts[i - 1])
+        finite = np.flatnonzero(np.isfinite(row))
+        if j >= finite[-1]:
+            last[idx], end[idx] = ts[j], True
+        else:
+            last[idx] = ts[j] + (row[j] - thr) / (row[j] - row[j + 1]) * (ts[j + 1] - ts[j])
+    return first, last, end
+
+
+def _check_profile_speeds(model: GearModel, profile: SpeedProfile, t_final: float) -> None:
+    lo, t_lo, hi = profile.speed_range(t_final)
+    positive = model.speed_kind == "positive"
+    for i in range(lo.size):
+        if (positive and lo[i] <= 0) or lo[i] < 0:
+            name = "v_end" if isinstance(profile, LinearSpeed) else "profile"
+            bound = "> 0" if positive else ">= 0"
+            raise ArgumentError(name, float(lo[i]), f"speeds {bound} m/s over the run for model '{model.name}'",
+                                f"the profile reaches {lo[i]:g} m/s at t = {t_lo[i]:.6g} s; the model's "
+                                f"equations divide by V: end the profile at a speed {bound}, or shorten t_final "
+                                f"below {t_lo[i]:.6g} s" if positive else None)
+        if hi[i] > model.max_speed:
+            raise ArgumentError("v0" if isinstance(profile, LinearSpeed) else "profile", float(hi[i]),
+                                f"speeds <= {model.max_speed:g} m/s for model '{model.name}'")
+
+
+def check_rollout_args(params=None, profile=None, *, model=None, runway=None, realisations=None, seed=0,
+                       t_final=None, dt_save=None, psi0=DEFAULT_PSI0, threshold=DEFAULT_THRESHOLD,
+                       rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL, max_steps=None) -> dict:
+    """Every eager check of `rollout` (same arguments), without solving; returns the checked values."""
+    model = NLG5() if model is None else model
+    params = model.Params.defaults() if params is None else params
+    if not isinstance(params, model.Params):
+        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    if len(params.batch_shape) > 1:
+        raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single set or a 1-D batch of sets")
+    model.check_params(params)
+    profile = linear_speed(200 / 3.6, decel=2.0, v_end=0.0) if profile is None else profile
+    if not isinstance(profile, SpeedProfile):
+        raise ArgumentError("profile", type(profile).__name__, "a SpeedProfile (linear_speed, constant_speed, "
+                            "TabulatedSpeed)")
+    runway = FlatRunway() if runway is None else runway
+    random_runway = isinstance(runway, RoughRunway)
+    if not isinstance(runway, (Runway, RoughRunway)):
+        raise ArgumentError("runway", type(runway).__name__, "a Runway or a RoughRunway")
+    if realisations is None:
+        realisations = 1
+    if isinstance(realisations, bool) or int(realisations) != realisations or realisations < 1:
+        raise ArgumentError("realisations", realisations, "an integer >= 1")
+    if not random_runway and realisations != 1:
+        raise ArgumentError("realisations", realisations, "1 for a deterministic (flat or measured) runway")
+    if isinstance(seed, bool) or int(seed) != seed or not 0 <= seed < 2**32:
+        raise ArgumentError("seed", seed, "an integer with 0 <= seed < 2**32")
+    ends = profile.end_times()
+    if t_final is None:
+        finite = ends[np.isfinite(ends)]
+        if finite.size == 0:
+            raise ArgumentError("t_final", None, "a final time (s): a constant speed never reaches an end speed")
+        t_final = float(finite.max())
+        if t_final <= 0:
+            raise ArgumentError("t_final", t_final, "a final time > 0 s")
+    t_final = float(check_arg("t_final", t_final, "positive", "s"))
+    if isinstance(profile, LinearSpeed):
+        rate = np.atleast_1d(np.asarray(profile.rate))
+        short = (rate > 0) & (ends > t_final)
+        if np.any(short):
+            i = int(np.argmax(short))
+            v_end = float(np.atleast_1d(profile.v_end)[i])
+            raise ArgumentError("t_final", t_final, f"a final time >= {ends[i]:.6g} s, when the take-off run at "
+                                f"{rate[i]:g} m/s^2 reaches its end speed {v_end:g} m/s")
+    if isinstance(profile, TabulatedSpeed) and t_final > profile.t_last * (1 + 1e-12):
+        raise ArgumentError("t_final", t_final, f"a final time <= {profile.t_last:g} s, the last time of the speed "
+                            "profile table")
+    _check_profile_speeds(model, profile, t_final)
+    if isinstance(runway, MeasuredRunway):
+        reach = float(np.max(np.asarray(jax.vmap(lambda pr: pr.distance(t_final))(_batched_profile(profile)))))
+        if reach > runway.length:
+            raise ArgumentError("runway", f"a measured profile of {runway.length:g} m",
+                                f"a profile at least {reach:.6g} m long (the distance run by t_final)")
+    check_tolerances(rtol, atol)
+    dt = DEFAULT_DT_SAVE if dt_save is None else float(check_arg("dt_save", dt_save, "positive", "s"))
+    if dt > t_final:
+        raise ArgumentError("dt_save", dt, f"a step <= t_final = {t_final:g} s")
+    n_save = int(round(t_final / dt)) + 1
+    n_lanes = profile.n_profiles * realisations * (int(np.prod(params.batch_shape)) if params.batch_shape else 1)
+    need = 8.0 * n_save * n_lanes * (model.n_states + 2) * 3
+    from ._cli_common import memory_limit_bytes
+
+    if need > memory_limit_bytes():
+        raise ArgumentError("dt_save", dt, f"a save grid needing at most {memory_limit_bytes() / 2**30:.3g} GiB",
+                            f"estimated {need / 2**30:.3g} GiB for {n_lanes} runs x {n_save} samples")
+    psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+    threshold = float(check_arg("threshold", threshold, "positive", "rad"))
+    if max_steps is None:
+        max_steps = default_max_steps(t_final, rtol)
+    if isinstance(max_steps, bool) or int(max_steps) != max_steps or not 1 <= max_steps <= MAX_STEPS_ESTIMATE:
+        raise ArgumentError("max_steps", max_steps, f"an integer from 1 to {MAX_STEPS_ESTIMATE:.0e}")
+    return dict(model=model, params=params, profile=profile, runway=runway, realisations=int(realisations),
+                seed=int(seed), t_final=t_final, ts=np.linspace(0.0, t_final, n_save), psi0=psi0,
+                threshold=threshold, rtol=float(rtol), atol=float(atol), max_steps=int(max_steps))
+
+
+def _lane_params(params):
+    shape = params.batch_shape
+    n = int(np.prod(shape)) if shape else 1
+    fields = {k: jnp.broadcast_to(jnp.asarray(getattr(params, k), jnp.float64), (n,)) for k in params.keys()}
+    return type(params)(**fields), n
+
+
+def _batched_profile(profile):
+    if isinstance(profile, LinearSpeed):
+        return jax.tree_util.tree_map(lambda a: jnp.atleast_1d(a), profile)
+    return jax.tree_util.tree_map(lambda a: a[None], profile)
+
+
+def rollout(params: Parameters | None = None, profile: SpeedProfile | None = None, *, model: GearModel | None = None,
+            runway=None, realisations: int | None = None, seed: int = 0, t_final: float | None = None,
+            dt_save: float | None = None, psi0: float = DEFAULT_PSI0, threshold: float = DEFAULT_THRESHOLD,
+            rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int | None = None) -> RolloutResult:
+    """Runs the gear along a speed profile: a landing rollout, a take-off run or a tabulated V(t).
+
+    Every (profile, realisation, parameter set) is one lane of a vmapped Diffrax Dopri5 solve
+    with a PID step-size controller. The run starts at the straight-running equilibrium at V(0) with
+    psi displaced by `psi0`. Shimmy is measured on |psi - psi_eq|, psi_eq the straight-running
+    angle (0 for every shipped model).
+
+    Args:
+        params: one parameter set or a 1-D batch (default: the model's defaults).
+        profile: a `SpeedProfile`: `linear_speed(v0, decel=[...], v_end=...)` (a batch of one profile per
+            deceleration), `linear_speed(v0, accel=..., v_end=...)`, `constant_speed(V)` or
+            `TabulatedSpeed.from_csv(path)`. Default: 2 m/s^2 from 200 km/h to rest.
+        model: the gear model (default `NLG5()`); models whose equations divide by V (somieski,
+            thota7) refuse a profile that reaches V = 0 within the run.
+        runway: a `Runway` (flat, measured, harmonic) read at the distance run x(t), or a
+            `RoughRunway` (realisation r uses the key `fold_in(key(seed), r)`, as `sweep`).
+        realisations: random runway profiles (default 1; only with a `RoughRunway`).
+        seed: PRNG seed of the random runway.
+        t_final: length of the run, s (default: the latest time at which a profile reaches its end speed;
+            required for a constant speed). Profiles that reach their end speed earlier keep it.
+        dt_save: spacing of the saved history, s (default 1 ms).
+        psi0: initial displacement of psi, rad.
+        threshold: shimmy threshold on |psi - psi_eq|, rad (default 0.01).
+        rtol, atol: tolerances of the PID controller (default 1e-6, 1e-9).
+        max_steps: step limit per run (default: about 20000 per simulated second at rtol 1e-8).
+
+    Returns:
+        `RolloutResult`; failed lanes carry their status (never raised).
+
+    Raises:
+        ArgumentError: for bad input, before anything is solved.
+    """
+    a = check_rollout_args(params, profile, model=model, runway=runway, realisations=realisations, seed=seed,
+                           t_final=t_final, dt_save=dt_save, psi0=psi0, threshold=threshold, rtol=rtol,
+                           atol=atol, max_steps=max_steps)
+    model, params, profile, runway = a["model"], a["params"], a["profile"], a["runway"]
+    ts = a["ts"]
+    lane_params, n_sets = _lane_params(params)
+    bprofile = _batched_profile(profile)
+    if isinstance(runway, RoughRunway):
+        keys = jax.vmap(lambda r: jax.random.fold_in(jax.random.key(a["seed"]), r))(jnp.arange(a["realisations"]))
+        runways = jax.vmap(runway.realise)(keys)
+    else:
+        runways = jax.tree_util.tree_map(lambda x: x[None], runway)
+    v_start = jax.vmap(lambda pr: pr.speed(0.0))(bprofile)
+    # Initial states per (profile, parameter set): the equilibrium at V(0), psi displaced by psi0.
+    y0s = jax.vmap(lambda v: jax.vmap(lambda p: model.initial_state(p, v, a["psi0"]))(lane_params))(v_start)
+    k = model.index(model.angle)
+    # psi_eq: the straight-running angle at V(0) (independent of V for every shipped model).
+    psi_eq = np.asarray(jax.vmap(lambda p: model.equilibrium(p, v_start[0])[k])(lane_params))
+    args = (model, lane_params, bprofile, runways, y0s, jnp.asarray(ts), jnp.asarray(a["rtol"]),
+            jnp.asarray(a["atol"]), a["max_steps"])
+    compiled, compile_s = compiled_for(_batch, *args)
+    t1 = time.perf_counter()
+    ys, t_end, status, steps = _interrupts.call(compiled, *args)
+    run_s = time.perf_counter() - t1
+    ys, t_end, status, steps = (np.asarray(x) for x in (ys, t_end, status, steps))
+
+    speeds = np.asarray(jax.vmap(lambda pr: jax.vmap(pr.speed)(jnp.asarray(ts)))(bprofile))
+    dist = np.asarray(jax.vmap(lambda pr: jax.vmap(pr.distance)(jnp.asarray(ts)))(bprofile))
+    d = ys[..., k] - psi_eq[None, None, :, None]
+    amp = np.asarray(peak_amplitude(jnp.asarray(np.where(np.isfinite(d), d, 0.0))))
+    amp = np.where(np.any(np.isfinite(d), axis=-1), amp, np.nan)
+    t_on, t_off, at_end = _crossings(ts, d, a["threshold"])
+    P = speeds.shape[0]
+
+    def v_at(tq):
+        out = np.full(tq.shape, np.nan)
+        for i in range(P):
+            fin = np.isfinite(tq[i])
+            if fin.any():
+                pr = jax.tree_util.tree_map(lambda x, i=i: x[i], bprofile)
+                out[i][fin] = np.asarray(jax.vmap(pr.speed)(jnp.asarray(tq[i][fin])))
+        return out
+
+    decel = profile.decel_mps2 if isinstance(profile, LinearSpeed) else np.full(P, np.nan)
+    settings = {
+        "model": model.name, "variant": getattr(model, "variant", ""), "angle": model.angle,
+        "profile": type(profile).__name__, "t_final_s": a["t_final"], "dt_save_s": float(ts[1] - ts[0]),
+        "psi0_rad": a["psi0"], "threshold_rad": a["threshold"], "rtol": a["rtol"], "atol": a["atol"],
+        "max_steps": a["max_steps"], "runway": type(runway).__name__, "realisations": a["realisations"],
+        "seed": a["seed"], "parameter_sets": n_sets,
+        "measure": "|psi - psi_eq|; onset/decay: first/last time above the threshold (linear interpolation "
+                   "between samples); peak: largest sample refined by a parabolic vertex",
+    }
+    return RolloutResult(
+        model=model.name, ts=ts, speed_mps=speeds, distance_m=dist, ys=ys, state_names=model.state_names,
+        state_units=model.state_units, decel_mps2=np.asarray(decel, np.float64), threshold_rad=a["threshold"],
+        psi_eq_rad=psi_eq, max_amplitude_rad=amp, t_onset_s=t_on, t_decay_s=t_off, v_onset_mps=v_at(t_on),
+        v_decay_mps=v_at(t_off), above_at_end=at_end, status=status.astype(int), t_end_s=t_end,
+        num_steps=steps, settings=settings, compile_s=compile_s, run_s=run_s)
+
+
+def status_messages(result: RolloutResult) -> list[str]:
+    """The message of each failed run's status."""
+    return [STATUS_MESSAGES[int(s)] for s in np.unique(result.status) if s != 0]
