@@ -475,3 +475,16 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
 def status_messages(result: RolloutResult) -> list[str]:
     """The message of each failed run's status."""
     return [STATUS_MESSAGES[int(s)] for s in np.unique(result.status) if s != 0]
+
+
+def frozen_band(model: GearModel, params: Parameters, v_lo: float, v_hi: float) -> list[list[float]]:
+    """The frozen-speed unstable band(s) [[lo, hi], ...] (m/s) of the straight running between v_lo and v_hi.
+
+    The linear stability of the constant-speed gear (`critical_speeds`), taken over
+    [max(v_lo, 0.1), max(v_hi, v_lo + 1)] m/s: the band a rollout passes through.
+    """
+    from ._stability import critical_speeds
+
+    lo = max(float(v_lo), 0.1)
+    hi = max(float(v_hi), lo + 1.0)
+    return [[float(a), float(b)] for a, b in critical_speeds(model, params, lo, hi).report().unstable_intervals_mps]

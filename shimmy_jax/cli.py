@@ -11,7 +11,7 @@ import argparse
 import os
 import sys
 
-from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_stability, _cli_sweep, _interrupts
+from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_rollout, _cli_stability, _cli_sweep, _interrupts
 from ._cli_common import (
     add_model_options,
     add_out_options,
@@ -117,6 +117,7 @@ COMMANDS = [
     _cli_cycles.register,
     _cli_reproduce.register,
     _cli_optimise.register,
+    _cli_rollout.register,
 ]
 
 
