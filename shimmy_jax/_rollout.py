@@ -118,21 +118,26 @@ def peak_amplitude(samples, equilibrium=0.0):
 
 @eqx.filter_jit
 def _batch(model, params, profile, runways, y0s, ts, rtol, atol, max_steps):
-    """Every (profile, realisation, parameter set) lane: nested vmaps of `rollout_core`."""
-    n_rw = jax.tree_util.tree_leaves(runways)[0].shape[0] if jax.tree_util.tree_leaves(runways) else 1
+    """Every (profile, realisation, parameter set) lane in one vmap of `rollout_core`.
 
-    def lane(pr, rw, p, y0):
-        return rollout_core(model, p, pr, rw, y0, ts, rtol=rtol, atol=atol, max_steps=max_steps)
+    `profile`, `runways` and `params` carry leading axes P, R and S (a runway without arrays,
+    such as the flat one, has no axis and R = 1); `y0s` has shape (P, S, n_states). Returns arrays
+    with leading axes (P, R, S).
+    """
+    P = y0s.shape[0]
+    S = y0s.shape[1]
+    rw_leaves = jax.tree_util.tree_leaves(runways)
+    R = rw_leaves[0].shape[0] if rw_leaves else 1
+    ip, ir, is_ = (a.ravel() for a in jnp.meshgrid(jnp.arange(P), jnp.arange(R), jnp.arange(S), indexing="ij"))
 
-    def over_params(pr, rw, y0p):
-        return jax.vmap(lambda p, y0: lane(pr, rw, p, y0))(params, y0p)
+    def lane(i, r, k):
+        pr = jax.tree_util.tree_map(lambda a: a[i], profile)
+        rw = jax.tree_util.tree_map(lambda a: a[r], runways)
+        p = jax.tree_util.tree_map(lambda a: a[k], params)
+        return rollout_core(model, p, pr, rw, y0s[i, k], ts, rtol=rtol, atol=atol, max_steps=max_steps)
 
-    def over_runways(pr, y0p):
-        if jax.tree_util.tree_leaves(runways):
-            return jax.vmap(lambda rw: over_params(pr, rw, y0p))(runways)
-        return jax.vmap(lambda _: over_params(pr, runways, y0p))(jnp.arange(n_rw))
-
-    return jax.vmap(over_runways)(profile, y0s)
+    out = jax.vmap(lane)(ip, ir, is_)
+    return jax.tree_util.tree_map(lambda a: a.reshape((P, R, S) + a.shape[1:]), out)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -16,13 +16,17 @@ TABLE1 = dict(
 )
 
 
-def rhs(t, y, p, V, variant="reference", q_fn=None):
-    """dy/dt of eqs. (5)-(9); q_fn(x) -> (q, dq/dx) or None for a flat runway."""
+def rhs(t, y, p, V, variant="reference", q_fn=None, x=None):
+    """dy/dt of eqs. (5)-(9); q_fn(x) -> (q, dq/dx) or None for a flat runway.
+
+    x: the distance run at t, m, where the runway is read (default V t, the constant-speed run);
+    a run at changing speed passes V = V(t) and x = x(t) (see `rhs_speed`).
+    """
     psi, w, d, dd, xt, vt, xs, vs, lam = y
     if q_fn is None:
         q, dqdx = 0.0, 0.0
     else:
-        q, dqdx = q_fn(V * t)
+        q, dqdx = q_fn(V * t if x is None else x)
     dq = V * dqdx
     gyro = p["I_p"] / p["l_g"] * V / p["R"]
     tau = p["tau"]
@@ -47,6 +51,12 @@ def rhs(t, y, p, V, variant="reference", q_fn=None):
     dlam = -(V / p["sigma"]) * lam + V * psi - p["a"] * w
     return np.array([w, -lhs5 / p["I_z"], dd, -lhs6 / p["I_x"], vt, -lhs7 / p["M_u"],
                      vs, -lhs8 / p["M_s"], dlam])
+
+
+def rhs_speed(t, y, p, V_fn, x_fn, variant="reference", q_fn=None):
+    """dy/dt at changing speed (nonlinear-spec "Changing speed"): every V is V(t) = V_fn(t), the runway
+    is read at the distance run x(t) = x_fn(t), and dq/dt = V(t) q'(x(t))."""
+    return rhs(t, y, p, V_fn(t), variant, q_fn, x_fn(t))
 
 
 def energy(y, p):

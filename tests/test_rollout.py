@@ -1,0 +1,256 @@
+"""Runs at changing speed (`rollout`, speed profiles), checked from outside the code.
+
+Ground truths: closed forms of the linear profile, SciPy's PCHIP and its antiderivative for the
+tabulated one, the independent NumPy gear (`reference_nlg5.rhs_speed`) integrated by
+`scipy.integrate.solve_ivp`, the constant-speed `simulate`, and the frozen-speed analysis.
+"""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from reference_nlg5 import TABLE1, rhs_speed
+from scipy.integrate import solve_ivp
+from scipy.interpolate import PchipInterpolator
+
+import shimmy_jax as sj
+from shimmy_jax.cli import main
+
+STANDARD = dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81)
+
+
+def _ref_linear(v0, a, v_end):
+    """V(t) = max(v0 - a t, v_end) and its integral, written down independently."""
+    t_s = (v0 - v_end) / a
+
+    def V(t):
+        return max(v0 - a * t, v_end)
+
+    def x(t):
+        if t < t_s:
+            return v0 * t - 0.5 * a * t * t
+        return v0 * t_s - 0.5 * a * t_s**2 + v_end * (t - t_s)
+
+    return V, x
+
+
+# ----- profiles ---------------------------------------------------------------------------------
+def test_linear_profiles_closed_form():
+    prof = sj.linear_speed(50.0, decel=[0.0, 2.0, 5.0], v_end=10.0)
+    ts = np.linspace(0.0, 12.0, 97)
+    for i, a in enumerate([0.0, 2.0, 5.0]):
+        one = jax_select(prof, i)
+        V = np.asarray(jax.vmap(one.speed)(ts))
+        x = np.asarray(jax.vmap(one.distance)(ts))
+        if a == 0:
+            np.testing.assert_allclose(V, 50.0, rtol=0, atol=0)
+            np.testing.assert_allclose(x, 50.0 * ts, rtol=1e-15)
+        else:
+            Vr, xr = _ref_linear(50.0, a, 10.0)
+            np.testing.assert_allclose(V, [Vr(t) for t in ts], rtol=1e-14)
+            np.testing.assert_allclose(x, [xr(t) for t in ts], rtol=1e-14)
+    up = sj.linear_speed(0.0, accel=3.0, v_end=60.0)
+    assert float(up.speed(30.0)) == 60.0 and float(up.speed(10.0)) == pytest.approx(30.0)
+    assert float(up.distance(30.0)) == pytest.approx(0.5 * 3 * 20**2 + 60.0 * 10.0)
+
+
+def jax_select(prof, i):
+    from shimmy_jax._speed import select_profile
+
+    return select_profile(prof, i)
+
+
+def test_tabulated_profile_is_pchip_and_its_integral():
+    t = np.array([0.0, 1.0, 2.5, 4.0, 6.0, 7.0])
+    v = np.array([60.0, 58.0, 40.0, 40.0, 5.0, 0.0])
+    prof = sj.TabulatedSpeed.from_arrays(t, v)
+    ref = PchipInterpolator(t, v)
+    anti = ref.antiderivative()
+    tq = np.linspace(0.0, 7.0, 301)
+    V = np.asarray(jax.vmap(prof.speed)(tq))
+    X = np.asarray(jax.vmap(prof.distance)(tq))
+    np.testing.assert_allclose(V, ref(tq), rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(X, anti(tq) - anti(0.0), rtol=1e-12, atol=1e-10)
+    assert V.min() >= 0.0  # shape-preserving: never below the table
+
+
+def test_bad_profiles_name_argument_and_value():
+    with pytest.raises(sj.ArgumentError, match="v_end"):
+        sj.linear_speed(50.0, decel=2.0, v_end=-1.0)
+    with pytest.raises(sj.ArgumentError, match="decel"):
+        sj.linear_speed(50.0, decel=[1.0, -2.0])
+    with pytest.raises(sj.ArgumentError, match="times"):
+        sj.TabulatedSpeed.from_arrays([0.0, 2.0, 1.0], [1.0, 2.0, 3.0])
+    with pytest.raises(sj.ArgumentError, match="speeds"):
+        sj.TabulatedSpeed.from_arrays([0.0, 1.0, 2.0], [1.0, -2.0, 3.0])
+    with pytest.raises(sj.ArgumentError, match="t_final"):  # never reaches 60 m/s within 5 s
+        sj.rollout(None, sj.linear_speed(0.0, accel=3.0, v_end=60.0), t_final=5.0)
+    # somieski divides by V: a rollout to rest is refused before any solve, naming v_end and the time.
+    with pytest.raises(sj.ArgumentError, match=r"v_end.*t = 10 s"):
+        sj.rollout(None, sj.linear_speed(20.0, decel=2.0, v_end=0.0), model=sj.Somieski())
+
+
+# ----- against the independent reference ------------------------------------------------------
+def test_rollout_matches_solve_ivp_of_the_reference():
+    """A decelerating run on a harmonic runway: psi and x_t agree with DOP853 on the NumPy gear."""
+    p = STANDARD
+    omegas = np.array([0.7, 2.3, 5.1])
+    amps = np.array([4e-3, 1.5e-3, 5e-4])
+    phases = np.array([0.3, 1.9, 4.0])
+    runway = sj.HarmonicRunway(jnp.asarray(omegas), jnp.asarray(amps), jnp.asarray(phases))
+
+    def q_fn(x):
+        th = omegas * x + phases
+        return float(np.sum(amps * np.cos(th))), float(-np.sum(amps * omegas * np.sin(th)))
+
+    v0, a, v_end, t_final = 40.0, 15.0, 31.0, 0.8  # reaches 31 m/s at 0.6 s, then keeps it
+    V, x = _ref_linear(v0, a, v_end)
+    ts = np.linspace(0.0, t_final, 801)
+    y0 = np.zeros(9)
+    y0[0] = 1e-3
+    ref = solve_ivp(rhs_speed, (0.0, t_final), y0, method="DOP853", t_eval=ts, rtol=1e-13, atol=1e-16,
+                    args=(p, V, x, "reference", q_fn))
+    assert ref.success
+    run = sj.rollout(sj.NLG5Params.from_dict(p), sj.linear_speed(v0, decel=a, v_end=v_end), runway=runway,
+                     t_final=t_final, dt_save=1e-3, rtol=1e-12, atol=1e-15)
+    assert run.ok
+    for k, name in ((0, "psi"), (4, "x_t")):
+        ours = run.ys[0, 0, 0, :, run.state_names.index(name)]
+        err = np.max(np.abs(ours - ref.y[k])) / np.max(np.abs(ref.y[k]))
+        assert err < 1e-7, (name, err)
+
+
+@pytest.mark.parametrize("model", [sj.NLG5(), pytest.param(sj.Somieski(), marks=pytest.mark.slow),
+                                   pytest.param(sj.Thota7(), marks=pytest.mark.slow)], ids=lambda m: m.name)
+def test_zero_deceleration_equals_constant_speed_simulate(model):
+    V = 30.0
+    t_final = 0.6
+    ts = np.linspace(0.0, t_final, 601)
+    ref = sj.simulate(None, V, model=model, ts=ts, rtol=1e-9, atol=1e-12)
+    run = sj.rollout(None, sj.linear_speed(V, decel=0.0), model=model, t_final=t_final, dt_save=1e-3,
+                     rtol=1e-9, atol=1e-12)
+    assert run.ok
+    np.testing.assert_allclose(run.ys[0, 0, 0], ref.ys, rtol=1e-10, atol=1e-12 * np.abs(ref.ys).max())
+
+
+@pytest.mark.parametrize("model,kind", [(sj.Somieski(), "tabulated"),
+                                        pytest.param(sj.Thota7(), "linear", marks=pytest.mark.slow),
+                                        pytest.param(sj.Thota7(), "tabulated", marks=pytest.mark.slow)],
+                         ids=lambda x: getattr(x, "name", x))
+def test_models_dividing_by_v_run_any_profile_above_zero(model, kind):
+    if kind == "tabulated":
+        prof = sj.TabulatedSpeed.from_arrays([0.0, 0.3, 0.6], [30.0, 20.0, 12.0])
+    else:
+        prof = sj.linear_speed(30.0, decel=[30.0, 60.0], v_end=12.0)  # 12 m/s at 0.6 s and at 0.3 s
+    run = sj.rollout(None, prof, model=model, t_final=0.6, rtol=1e-8, atol=1e-11)
+    assert run.ok and np.all(np.isfinite(run.ys))
+    np.testing.assert_allclose(run.speed_mps[:, -1], 12.0, rtol=1e-12)
+    assert np.all(np.diff(run.speed_mps, axis=-1) <= 0)
+
+
+def test_batched_lanes_equal_single_runs():
+    """profiles x realisations x parameter sets in one call equal one call per lane."""
+    base = sj.NLG5Params.from_dict(STANDARD)
+    params = base.replace(C_psi=np.array([15.0, 40.0]))
+    rough = sj.RoughRunway(n_harmonics=16)
+    prof = sj.linear_speed(40.0, decel=[4.0, 30.0], v_end=30.0)
+    kw = dict(runway=rough, realisations=2, seed=3, t_final=0.3, rtol=1e-7, atol=1e-10)
+    batch = sj.rollout(params, prof, **kw)
+    assert batch.status.shape == (2, 2, 2) and batch.ok
+    one = sj.rollout(base.replace(C_psi=40.0), sj.linear_speed(40.0, decel=30.0, v_end=30.0), **kw)
+    np.testing.assert_allclose(batch.ys[1, :, 1], one.ys[0, :, 0], rtol=1e-9, atol=1e-13)
+
+
+# ----- physics of a passage through the band -----------------------------------------------------
+@pytest.fixture(scope="module")
+def calibrated():
+    return sj.preset("paper-calibrated")
+
+
+def test_onset_is_delayed_into_the_band_and_the_delay_shrinks_with_deceleration(calibrated):
+    band = sj.critical_speeds(sj.NLG5(), calibrated, 0.5, 90.0).report().unstable_intervals_mps
+    assert len(band) == 1
+    hi = band[0][1]
+    r = sj.rollout(calibrated, sj.linear_speed(70.0, decel=[4.0, 8.0, 16.0], v_end=30.0), dt_save=2e-3,
+                   rtol=1e-5, atol=1e-8)
+    assert r.ok
+    v_on = r.v_onset_mps[:, 0, 0]
+    assert np.all(np.isfinite(v_on)) and np.all(v_on < hi - 1.0), (v_on, hi)  # inside the band, not at its edge
+    assert v_on[0] > v_on[1] > v_on[2], v_on  # the slower the rollout, the smaller the delay
+    # psi first exceeds the threshold at the onset speed: V(t_onset) = v0 - a t_onset.
+    np.testing.assert_allclose(v_on, 70.0 - np.array([4.0, 8.0, 16.0]) * r.t_onset_s[:, 0, 0], rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_slow_rollout_follows_the_frozen_speed_limit_cycle(calibrated):
+    """At 0.25 m/s^2 the envelope of psi stays within 3 % of the constant-speed cycle amplitude."""
+    speeds = np.array([40.0, 35.0, 30.0])
+    frozen = []
+    for V in speeds:
+        run = sj.simulate(calibrated, V, t_final=4.0, psi0=0.2, rtol=1e-7, atol=1e-10)
+        frozen.append(run.peak("psi", 0.5))
+    r = sj.rollout(calibrated, sj.linear_speed(42.0, decel=0.25, v_end=30.0), psi0=0.2, rtol=1e-7, atol=1e-10)
+    assert r.ok
+    psi = np.abs(r.angle[0, 0, 0])
+    for V, amp in zip(speeds, frozen):
+        t_at = (42.0 - V) / 0.25
+        win = (r.ts > t_at - 0.25) & (r.ts <= t_at + 0.25) if V > 30.0 else r.ts > r.ts[-1] - 0.5
+        assert psi[win].max() == pytest.approx(amp, rel=0.03), (V, psi[win].max(), amp)
+
+
+# ----- the command line ------------------------------------------------------------------------
+def test_cli_json_contract(tmp_path, capsys):
+    out = tmp_path / "ro"
+    argv = ["rollout", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--v0-kmh", "144",
+            "--decel", "0,10", "--v-end-kmh", "108", "--t-final", "0.6", "--out", str(out), "--json"]
+    assert main(argv) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert set(data) == {"runs", "band_mps"}
+    assert len(data["runs"]) == 2
+    keys = {"decel_mps2", "max_amplitude_rad", "t_onset_s", "t_decay_s", "v_onset_mps", "v_decay_mps", "status"}
+    for run in data["runs"]:
+        assert set(run) == keys and run["status"] == "ok"
+        assert run["t_onset_s"] is None or isinstance(run["t_onset_s"], float)
+    assert [r["decel_mps2"] for r in data["runs"]] == [0.0, 10.0]
+    assert data["band_mps"] and all(lo < hi for lo, hi in data["band_mps"])
+    for name in ("rollout.csv", "rollout.png", "rollout.json", "params.toml"):
+        assert (out / name).stat().st_size > 0
+    full = json.loads((out / "rollout.json").read_text())
+    assert len(full["runs"]) == 2 and full["settings"]["t_final_s"] == 0.6
+    # A run that never reaches the threshold gives null onset and decay (strict JSON).
+    assert main(argv[:-1] + ["--threshold", "1.0", "--force", "--json"]) == 0
+    runs = json.loads(capsys.readouterr().out)["runs"]
+    assert all(r["t_onset_s"] is None and r["v_decay_mps"] is None for r in runs)
+
+
+def _csv(tmp_path, text):
+    f = tmp_path / "v.csv"
+    f.write_text(text)
+    return str(f)
+
+
+@pytest.mark.parametrize("extra,match", [
+    (["--v-end-kmh", "-5"], "--v-end-kmh"),
+    (["--decel", "-1"], "--decel"),
+    (["--decel", "1,x"], "--decel"),
+    (["--decel", "1", "--v-end-kmh", "300"], "--v-end-kmh"),
+    (["--accel", "2", "--v-end-kmh", "200", "--t-final", "5"], "--t-final"),
+    (["--accel", "2"], "--v-end-kmh"),
+    (["--accel", "2", "--decel", "1"], "--accel"),
+    (["--threshold", "0"], "--threshold"),
+    (["--decel", "0"], "--t-final"),
+    (["--model", "somieski", "--decel", "2"], "--v-end-kmh"),
+    (["--speed-profile", "CSV:t,V\n0,10\n2,20\n1,5\n"], "--speed-profile"),
+    (["--speed-profile", "CSV:0,10\n1,-3\n"], "--speed-profile"),
+    (["--speed-profile", "CSV:0,10\n1,5\n", "--t-final", "3"], "--t-final"),
+    (["--speed-profile", "CSV:0,10\n1,5\n", "--decel", "1"], "--decel"),
+])
+def test_cli_bad_input_refused_before_any_solve(tmp_path, capsys, extra, match):
+    extra = [(_csv(tmp_path, e[4:]) if e.startswith("CSV:") else e) for e in extra]
+    out = tmp_path / "out"
+    rc = main(["rollout", "--out", str(out)] + extra)
+    err = capsys.readouterr().err
+    assert rc == 2 and match in err and "Traceback" not in err, err
+    assert not out.exists()  # refused before the output directory was made
