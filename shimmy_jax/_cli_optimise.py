@@ -137,6 +137,12 @@ def _cmd_tune(args) -> int:
 
     from ._optimise import _abscissa_grid, check_tune_args, tune_damper
 
+    if args.objective == "rollout":
+        from ._cli_rollout import cmd_tune_rollout
+
+        return cmd_tune_rollout(args)
+    if args.amplitude is not None:
+        raise ArgumentError("--amplitude", args.amplitude, "only with --objective rollout")
     model, params = load_model_and_params(args)
     if (args.fz_min is None) != (args.fz_max is None):
         raise ArgumentError("--fz-min/--fz-max", (args.fz_min, args.fz_max), "both or neither (N)")
@@ -262,6 +268,13 @@ def register(sub) -> None:
     p.add_argument("--k-min", type=float, default=None, help="lower bound of K_psi, N m/rad (needed with K_psi free)")
     p.add_argument("--k-max", type=float, default=None, help="upper bound of K_psi, N m/rad (needed with K_psi free)")
     p.add_argument("--iterations", type=int, default=200, help="optax iterations (default: 200)")
+    p.add_argument("--objective", default="eigen", choices=("eigen", "rollout"),
+                   help="eigen (default): straight-running stability over --v-min..--v-max; rollout: keep the peak "
+                        "|psi| of the rollout given by the speed-profile options at or below --amplitude")
+    p.add_argument("--amplitude", default=None, help="--objective rollout: the bound on the peak |psi| in rad")
+    from ._cli_rollout import add_profile_options
+
+    add_profile_options(p)
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
     add_out_options(p, None)
     p.set_defaults(func=_cmd_tune)

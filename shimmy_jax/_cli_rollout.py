@@ -195,3 +195,56 @@ def _cmd_rollout(args) -> int:
         if bad == result.status.size:
             return 1
     return 0
+
+
+def cmd_tune_rollout(args) -> int:
+    """`tune-damper --objective rollout`: the smallest C_psi keeping the rollout's peak |psi| <= --amplitude."""
+    from ._rollout import tune_damper_rollout
+
+    if args.free.strip() != "C_psi":
+        raise ArgumentError("--free", args.free, "C_psi with --objective rollout")
+    for flag, value in (("--fz-min", args.fz_min), ("--fz-max", args.fz_max), ("--k-min", args.k_min),
+                        ("--k-max", args.k_max)):
+        if value is not None:
+            raise ArgumentError(flag, value, "not with --objective rollout (only C_psi varies)")
+    if args.amplitude is None:
+        raise ArgumentError("--amplitude", None, "a bound on the peak |psi| in rad with --objective rollout")
+    amplitude = parse_number("--amplitude", args.amplitude, "positive", "rad")
+    model, params = load_model_and_params(args)
+    profile = profile_from_args(args)
+    kw = rollout_kwargs(args, model)
+    kw.pop("threshold")
+    kw.pop("model")
+    flags = dict(FLAGS, amplitude="--amplitude", c_bounds="--c-min/--c-max")
+    try:
+        files = ["tuning_rollout.json", "tuned_params.toml"]
+        with translate():
+            from ._rollout import check_rollout_args
+
+            check_rollout_args(params, profile, model=model, **kw)
+        if not (0 < args.c_min < args.c_max):
+            raise ArgumentError("--c-min/--c-max", (args.c_min, args.c_max), "0 < --c-min < --c-max (N m s/rad)")
+        psi0 = abs(kw["psi0"])
+        if amplitude <= psi0:
+            raise ArgumentError("--amplitude", amplitude, f"an amplitude > |--psi0| = {psi0:g} rad")
+        out = prepare_out(args.out, files, args.force) if args.out is not None else None
+        with translate():
+            r = tune_damper_rollout(params, profile, amplitude, model=model, c_bounds=(args.c_min, args.c_max), **kw)
+    except ArgumentError as exc:
+        if exc.key in flags and exc.key not in FLAGS:
+            raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
+        raise
+    data = r.to_json_dict()
+    if out is not None:
+        write_json(out / "tuning_rollout.json", dict(data, message=r.message, bracket=list(r.bracket), log=r.log))
+        write_text(out / "tuned_params.toml", r.params.to_toml())
+    if args.json:
+        sys.stdout.write(dumps_json(data) + "\n")
+    else:
+        print(r.summary())
+        if out is not None:
+            print(f"wrote {out}/")
+    if not r.converged:
+        print(f"shimmy-jax tune-damper: {r.message}", file=sys.stderr)
+        return 1
+    return 0

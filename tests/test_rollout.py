@@ -254,3 +254,48 @@ def test_cli_bad_input_refused_before_any_solve(tmp_path, capsys, extra, match):
     err = capsys.readouterr().err
     assert rc == 2 and match in err and "Traceback" not in err, err
     assert not out.exists()  # refused before the output directory was made
+
+
+# ----- gradients and damper tuning ---------------------------------------------------------------
+SHORT = dict(t_final=0.8, psi0=0.02, rtol=1e-10, atol=1e-13)
+"""A short decelerating run (40 -> 31 m/s at 15 m/s^2) of the standard shimmying gear, still growing."""
+
+
+def test_peak_gradient_matches_central_differences():
+    from shimmy_jax._rollout import peak_gradient
+
+    p = sj.NLG5Params.from_dict(STANDARD)
+    prof = sj.linear_speed(40.0, decel=15.0, v_end=31.0)
+    g = peak_gradient(p, prof, wrt=("C_psi", "K_psi", "sigma"), **SHORT)
+    assert g.status.tolist() == [[0]]
+    for j, key in enumerate(g.wrt):
+        x = float(getattr(p, key))
+        h = 1e-4 * x
+        up = sj.rollout(p.replace(**{key: x + h}), prof, **SHORT).max_amplitude_rad[0, 0, 0]
+        dn = sj.rollout(p.replace(**{key: x - h}), prof, **SHORT).max_amplitude_rad[0, 0, 0]
+        fd = (up - dn) / (2 * h)
+        assert g.gradient[0, 0, j] == pytest.approx(fd, rel=1e-4), (key, g.gradient[0, 0, j], fd)
+    assert g.peak_rad[0, 0] == pytest.approx(sj.rollout(p, prof, **SHORT).max_amplitude_rad[0, 0, 0], rel=1e-12)
+
+
+@pytest.mark.slow
+def test_tune_damper_rollout_finds_the_smallest_c_psi(capsys):
+    from shimmy_jax._rollout import tune_damper_rollout
+
+    p = sj.NLG5Params.from_dict(STANDARD)
+    prof = sj.linear_speed(40.0, decel=15.0, v_end=31.0)
+    kw = dict(SHORT, rtol=1e-8, atol=1e-11)
+    r = tune_damper_rollout(p, prof, 0.05, **kw)
+    assert r.converged
+    at = sj.rollout(r.params, prof, **kw).max_amplitude_rad[0, 0, 0]
+    below = sj.rollout(p.replace(C_psi=r.C_psi * 0.995), prof, **kw).max_amplitude_rad[0, 0, 0]
+    assert at <= 0.05 < below  # the bound holds at the answer and fails 0.5 % below it
+    argv = ["tune-damper", "--objective", "rollout", "--amplitude", "0.05", "--set", "K_psi=20000", "--set",
+            "C_psi=15", "--set", "M_s=750", "--set", f"F_z={750 * 9.81}", "--v0-kmh", "144", "--decel", "15",
+            "--v-end-kmh", str(31 * 3.6), "--t-final", "0.8", "--psi0", "0.02", "--rtol", "1e-8", "--atol", "1e-11",
+            "--json"]
+    assert main(argv) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["converged"] and data["C_psi"] == pytest.approx(r.C_psi, rel=1e-6)
+    assert main(argv[:4] + ["0.01"] + argv[5:]) == 2  # below |psi0| = 0.02: refused, naming --amplitude
+    assert "--amplitude" in capsys.readouterr().err
