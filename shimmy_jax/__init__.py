@@ -36,8 +36,13 @@ from ._params import G_STANDARD as G_STANDARD
 from ._params import Parameters as Parameters
 from ._params import ParamInfo as ParamInfo
 from ._presets import preset as preset
+from ._rollout import PeakGradient as PeakGradient
 from ._rollout import RolloutResult as RolloutResult
+from ._rollout import RolloutTuneResult as RolloutTuneResult
+from ._rollout import frozen_band as frozen_band
+from ._rollout import peak_gradient as peak_gradient
 from ._rollout import rollout as rollout
+from ._rollout import tune_damper_rollout as tune_damper_rollout
 from ._runway import FlatRunway as FlatRunway
 from ._runway import HarmonicRunway as HarmonicRunway
 from ._runway import MeasuredRunway as MeasuredRunway

@@ -262,11 +262,9 @@ SHORT = dict(t_final=0.8, psi0=0.02, rtol=1e-10, atol=1e-13)
 
 
 def test_peak_gradient_matches_central_differences():
-    from shimmy_jax._rollout import peak_gradient
-
     p = sj.NLG5Params.from_dict(STANDARD)
     prof = sj.linear_speed(40.0, decel=15.0, v_end=31.0)
-    g = peak_gradient(p, prof, wrt=("C_psi", "K_psi", "sigma"), **SHORT)
+    g = sj.peak_gradient(p, prof, wrt=("C_psi", "K_psi", "sigma"), **SHORT)
     assert g.status.tolist() == [[0]]
     for j, key in enumerate(g.wrt):
         x = float(getattr(p, key))
@@ -280,12 +278,10 @@ def test_peak_gradient_matches_central_differences():
 
 @pytest.mark.slow
 def test_tune_damper_rollout_finds_the_smallest_c_psi(capsys):
-    from shimmy_jax._rollout import tune_damper_rollout
-
     p = sj.NLG5Params.from_dict(STANDARD)
     prof = sj.linear_speed(40.0, decel=15.0, v_end=31.0)
     kw = dict(SHORT, rtol=1e-8, atol=1e-11)
-    r = tune_damper_rollout(p, prof, 0.05, **kw)
+    r = sj.tune_damper_rollout(p, prof, 0.05, **kw)
     assert r.converged
     at = sj.rollout(r.params, prof, **kw).max_amplitude_rad[0, 0, 0]
     below = sj.rollout(p.replace(C_psi=r.C_psi * 0.995), prof, **kw).max_amplitude_rad[0, 0, 0]
