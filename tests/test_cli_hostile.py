@@ -19,7 +19,7 @@ from shimmy_jax.cli import main
 SETTINGS = dict(deadline=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 # Every command that takes the shared model options, with the option that gives it an output directory.
 COMMANDS = ["simulate", "sweep", "stability", "stability-map", "cycles", "sensitivity", "tune-damper",
-            "calibrate", "params"]
+            "calibrate", "rollout", "params"]
 WITH_OUT = [c for c in COMMANDS if c != "params"]
 
 

@@ -133,6 +133,7 @@ _LONG_COMMANDS = {
     "cycles": ["cycles", "--preset", "paper-calibrated", "--out", "{out}"],
     "calibrate": ["calibrate", "--out", "{out}"],
     "tune-damper": ["tune-damper", "--out", "{out}"],
+    "rollout": ["rollout", "--preset", "paper-calibrated", "--decel", "0.5,1,2", "--no-progress", "--out", "{out}"],
 }
 
 
