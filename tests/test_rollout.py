@@ -295,3 +295,16 @@ def test_tune_damper_rollout_finds_the_smallest_c_psi(capsys):
     assert data["converged"] and data["C_psi"] == pytest.approx(r.C_psi, rel=1e-6)
     assert main(argv[:4] + ["0.01"] + argv[5:]) == 2  # below |psi0| = 0.02: refused, naming --amplitude
     assert "--amplitude" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_rollout_study_quick(tmp_path):
+    from shimmy_jax.studies import rollout as study
+
+    res = study.run(tmp_path, quick=True)
+    f = res.findings
+    assert f["all_ok"] and f["onset_inside_band"] and f["onset_speed_falls_with_decel"]
+    for name in res.figures:
+        assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The slowest quick rollout (4 m/s^2) reaches the largest frozen-speed cycle amplitude.
+    assert f["runs"][0]["peak_rad"] == pytest.approx(f["max_frozen_cycle_amplitude_rad"], rel=0.02)
