@@ -367,6 +367,40 @@ def check_rollout_args(params=None, profile=None, *, model=None, runway=None, re
                 threshold=threshold, rtol=float(rtol), atol=float(atol), max_steps=int(max_steps))
 
 
+@eqx.filter_jit
+def _prepare(model, params, profile, ts, psi0):
+    """Initial states (P, S, n) (the equilibrium at V(0), psi displaced by psi0), psi_eq (S,) (the straight-running
+    angle at V(0) of the first profile: independent of V for every shipped model), V and x on `ts` (P, n_save)."""
+    k = model.index(model.angle)
+    v_start = jax.vmap(lambda pr: pr.speed(0.0))(profile)
+    y0s = jax.vmap(lambda v: jax.vmap(lambda p: model.initial_state(p, v, psi0))(params))(v_start)
+    psi_eq = jax.vmap(lambda p: model.equilibrium(p, v_start[0])[k])(params)
+    speeds = jax.vmap(lambda pr: jax.vmap(pr.speed)(ts))(profile)
+    dist = jax.vmap(lambda pr: jax.vmap(pr.distance)(ts))(profile)
+    return y0s, psi_eq, speeds, dist
+
+
+@eqx.filter_jit
+def _speeds_at(profile, tq):
+    """V of profile i at the times tq[i], shape (P, m)."""
+    return jax.vmap(lambda pr, t: jax.vmap(pr.speed)(t))(profile, tq)
+
+
+def _np_peak(d: np.ndarray) -> np.ndarray:
+    """`peak_amplitude` in NumPy (the same parabolic-vertex refinement as `_metrics.parabolic_peak`)."""
+    n = d.shape[-1]
+    k = np.argmax(np.abs(d), axis=-1)
+    kc = np.clip(k, 1, n - 2)
+    a, b, c = (np.take_along_axis(d, (kc + s)[..., None], axis=-1)[..., 0] for s in (-1, 0, 1))
+    peak = np.max(np.abs(d), axis=-1)
+    curv = a - 2.0 * b + c
+    interior = (k >= 1) & (k <= n - 2) & (b * curv < 0)
+    safe = np.where(interior, curv, -1.0)
+    offset = np.clip(0.5 * (a - c) / safe, -1.0, 1.0)
+    vertex = b - 0.25 * (a - c) * offset
+    return np.where(interior, np.maximum(np.abs(vertex), peak), peak)
+
+
 def _lane_params(params):
     shape = params.batch_shape
     n = int(np.prod(shape)) if shape else 1
@@ -424,13 +458,10 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
     lane_params, n_sets = _lane_params(params)
     bprofile = _batched_profile(profile)
     runways = _lane_runways(runway, a["realisations"], a["seed"])
-    v_start = jax.vmap(lambda pr: pr.speed(0.0))(bprofile)
-    # Initial states per (profile, parameter set): the equilibrium at V(0), psi displaced by psi0.
-    y0s = jax.vmap(lambda v: jax.vmap(lambda p: model.initial_state(p, v, a["psi0"]))(lane_params))(v_start)
+    y0s, psi_eq, speeds, dist = (np.asarray(x) for x in _prepare(model, lane_params, bprofile, jnp.asarray(ts),
+                                                                     jnp.asarray(a["psi0"])))
     k = model.index(model.angle)
-    # psi_eq: the straight-running angle at V(0) (independent of V for every shipped model).
-    psi_eq = np.asarray(jax.vmap(lambda p: model.equilibrium(p, v_start[0])[k])(lane_params))
-    args = (model, lane_params, bprofile, runways, y0s, jnp.asarray(ts), jnp.asarray(a["rtol"]),
+    args = (model, lane_params, bprofile, runways, jnp.asarray(y0s), jnp.asarray(ts), jnp.asarray(a["rtol"]),
             jnp.asarray(a["atol"]), a["max_steps"])
     compiled, compile_s = compiled_for(_batch, *args)
     t1 = time.perf_counter()
@@ -438,22 +469,14 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
     run_s = time.perf_counter() - t1
     ys, t_end, status, steps = (np.asarray(x) for x in (ys, t_end, status, steps))
 
-    speeds = np.asarray(jax.vmap(lambda pr: jax.vmap(pr.speed)(jnp.asarray(ts)))(bprofile))
-    dist = np.asarray(jax.vmap(lambda pr: jax.vmap(pr.distance)(jnp.asarray(ts)))(bprofile))
     d = ys[..., k] - psi_eq[None, None, :, None]
-    amp = np.asarray(peak_amplitude(jnp.asarray(np.where(np.isfinite(d), d, 0.0))))
+    amp = _np_peak(np.where(np.isfinite(d), d, 0.0))
     amp = np.where(np.any(np.isfinite(d), axis=-1), amp, np.nan)
     t_on, t_off, at_end = _crossings(ts, d, a["threshold"])
     P = speeds.shape[0]
-
-    def v_at(tq):
-        out = np.full(tq.shape, np.nan)
-        for i in range(P):
-            fin = np.isfinite(tq[i])
-            if fin.any():
-                pr = jax.tree_util.tree_map(lambda x, i=i: x[i], bprofile)
-                out[i][fin] = np.asarray(jax.vmap(pr.speed)(jnp.asarray(tq[i][fin])))
-        return out
+    tq = np.stack([t_on, t_off]).transpose(1, 0, 2, 3).reshape(P, -1)  # (P, 2 R S)
+    vq = np.asarray(_speeds_at(bprofile, jnp.asarray(np.where(np.isfinite(tq), tq, 0.0))))
+    vq = np.where(np.isfinite(tq), vq, np.nan).reshape((P, 2) + t_on.shape[1:]).transpose(1, 0, 2, 3)
 
     decel = profile.decel_mps2 if isinstance(profile, LinearSpeed) else np.full(P, np.nan)
     settings = {
@@ -468,8 +491,8 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
     return RolloutResult(
         model=model.name, ts=ts, speed_mps=speeds, distance_m=dist, ys=ys, state_names=model.state_names,
         state_units=model.state_units, decel_mps2=np.asarray(decel, np.float64), threshold_rad=a["threshold"],
-        psi_eq_rad=psi_eq, max_amplitude_rad=amp, t_onset_s=t_on, t_decay_s=t_off, v_onset_mps=v_at(t_on),
-        v_decay_mps=v_at(t_off), above_at_end=at_end, status=status.astype(int), t_end_s=t_end,
+        psi_eq_rad=psi_eq, max_amplitude_rad=amp, t_onset_s=t_on, t_decay_s=t_off, v_onset_mps=vq[0],
+        v_decay_mps=vq[1], above_at_end=at_end, status=status.astype(int), t_end_s=t_end,
         num_steps=steps, settings=settings, compile_s=compile_s, run_s=run_s)
 
 

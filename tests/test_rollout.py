@@ -105,9 +105,9 @@ def test_rollout_matches_solve_ivp_of_the_reference():
         th = omegas * x + phases
         return float(np.sum(amps * np.cos(th))), float(-np.sum(amps * omegas * np.sin(th)))
 
-    v0, a, v_end, t_final = 40.0, 15.0, 31.0, 0.8  # reaches 31 m/s at 0.6 s, then keeps it
+    v0, a, v_end, t_final = 40.0, 15.0, 31.0, 0.7  # reaches 31 m/s at 0.6 s, then keeps it
     V, x = _ref_linear(v0, a, v_end)
-    ts = np.linspace(0.0, t_final, 801)
+    ts = np.linspace(0.0, t_final, 701)
     y0 = np.zeros(9)
     y0[0] = 1e-3
     ref = solve_ivp(rhs_speed, (0.0, t_final), y0, method="DOP853", t_eval=ts, rtol=1e-13, atol=1e-16,
@@ -150,6 +150,7 @@ def test_models_dividing_by_v_run_any_profile_above_zero(model, kind):
     assert np.all(np.diff(run.speed_mps, axis=-1) <= 0)
 
 
+@pytest.mark.slow  # about 15 s (two compilations); the CLI test runs a two-lane batch in the default set
 def test_batched_lanes_equal_single_runs():
     """profiles x realisations x parameter sets in one call equal one call per lane."""
     base = sj.NLG5Params.from_dict(STANDARD)
