@@ -169,7 +169,8 @@ def _cmd_rollout(args) -> int:
               f"{checked['t_final']:.4g} s ...", file=sys.stderr, flush=True)
     with translate():
         result = rollout(params, profile, **kw)
-    band = frozen_band(model, params, float(np.nanmin(result.speed_mps)), float(np.nanmax(result.speed_mps)))
+    # The whole band (its Hopf edges), not only the part the run passes through.
+    band = frozen_band(model, params, 0.5, min(model.max_speed, max(90.0, 1.2 * float(np.nanmax(result.speed_mps)))))
     with atomic_path(out / "rollout.csv") as tmp:
         result.to_csv(tmp)
     with atomic_path(out / "rollout.png") as tmp:

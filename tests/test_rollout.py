@@ -215,7 +215,8 @@ def test_cli_json_contract(tmp_path, capsys):
         assert set(run) == keys and run["status"] == "ok"
         assert run["t_onset_s"] is None or isinstance(run["t_onset_s"], float)
     assert [r["decel_mps2"] for r in data["runs"]] == [0.0, 10.0]
-    assert data["band_mps"] and all(lo < hi for lo, hi in data["band_mps"])
+    # The whole frozen-speed band (its Hopf edges), not only the 30-40 m/s the run passes through.
+    assert len(data["band_mps"]) == 1 and data["band_mps"][0] == pytest.approx([10.25, 58.30], abs=0.01)
     for name in ("rollout.csv", "rollout.png", "rollout.json", "params.toml"):
         assert (out / name).stat().st_size > 0
     full = json.loads((out / "rollout.json").read_text())
