@@ -186,7 +186,7 @@ def test_onset_is_delayed_into_the_band_and_the_delay_shrinks_with_deceleration(
 
 @pytest.mark.slow
 def test_slow_rollout_follows_the_frozen_speed_limit_cycle(calibrated):
-    """At 0.25 m/s^2 the envelope of psi stays within 3 % of the constant-speed cycle amplitude."""
+    """At 0.25 m/s^2 the envelope of psi stays within 1 % of the constant-speed cycle amplitude (measured: 0.12 %)."""
     speeds = np.array([40.0, 35.0, 30.0])
     frozen = []
     for V in speeds:
@@ -198,7 +198,7 @@ def test_slow_rollout_follows_the_frozen_speed_limit_cycle(calibrated):
     for V, amp in zip(speeds, frozen):
         t_at = (42.0 - V) / 0.25
         win = (r.ts > t_at - 0.25) & (r.ts <= t_at + 0.25) if V > 30.0 else r.ts > r.ts[-1] - 0.5
-        assert psi[win].max() == pytest.approx(amp, rel=0.03), (V, psi[win].max(), amp)
+        assert psi[win].max() == pytest.approx(amp, rel=0.01), (V, psi[win].max(), amp)
 
 
 # ----- the command line ------------------------------------------------------------------------
