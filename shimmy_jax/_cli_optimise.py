@@ -141,8 +141,11 @@ def _cmd_tune(args) -> int:
         from ._cli_rollout import cmd_tune_rollout
 
         return cmd_tune_rollout(args)
-    if args.amplitude is not None:
-        raise ArgumentError("--amplitude", args.amplitude, "only with --objective rollout")
+    for flag, value in (("--amplitude", args.amplitude), ("--decel", args.decel), ("--accel", args.accel),
+                        ("--v0-kmh", args.v0_kmh), ("--v-end-kmh", args.v_end_kmh),
+                        ("--speed-profile", args.speed_profile), ("--t-final", args.t_final)):
+        if value is not None:
+            raise ArgumentError(flag, value, "only with --objective rollout")
     model, params = load_model_and_params(args)
     if (args.fz_min is None) != (args.fz_max is None):
         raise ArgumentError("--fz-min/--fz-max", (args.fz_min, args.fz_max), "both or neither (N)")
