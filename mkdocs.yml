@@ -70,6 +70,7 @@ nav:
       - Stability: stability.md
       - Limit cycles: cycles.md
       - Freeplay, friction, dampers: freeplay.md
+      - Rollouts and take-off runs: rollout.md
       - Gradients and design: optimisation.md
       - Calibration: calibration.md
       - The paper, reproduced: reproduction.md
@@ -79,6 +80,7 @@ nav:
       - Stability: notebooks/02_stability.ipynb
       - Damper tuning: notebooks/03_damper_tuning.ipynb
       - Freeplay: notebooks/04_freeplay.ipynb
+      - Rollouts: notebooks/06_rollout.ipynb
   - API reference:
       - Simulation: reference/simulation.md
       - Sweeps: reference/sweeps.md
@@ -86,5 +88,6 @@ nav:
       - Runways: reference/runways.md
       - Stability: reference/stability.md
       - Limit cycles: reference/cycles.md
+      - Rollouts: reference/rollouts.md
       - Gradients and design: reference/design.md
       - Errors: reference/errors.md
