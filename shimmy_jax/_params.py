@@ -261,7 +261,8 @@ class Parameters(eqx.Module):
 
         The file holds `key = value` pairs with the keys of `INFO` (SI units),
         either at the top level or in a `[parameters]` table. An optional
-        top-level `model = "..."` must name this model. Keys not in the file
+        top-level `model = "..."` must name this model. An optional `[uncertain]`
+        table of distributions is not part of the set (see `shimmy_jax._uncertain`). Keys not in the file
         keep their value from `base` (default: the defaults). The file is parsed
         as data only.
 
@@ -288,6 +289,12 @@ class Parameters(eqx.Module):
         """Builds a set from parsed TOML data (see `from_toml`)."""
         data = dict(data)
         model = data.pop("model", None)
+        # An [uncertain] table holds distributions (shimmy_jax._uncertain), read by the commands that draw
+        # samples (risk, tune-damper --max-risk); the set itself takes the nominal values.
+        uncertain = data.pop("uncertain", None)
+        if uncertain is not None and not isinstance(uncertain, Mapping):
+            raise ParameterError("uncertain", uncertain, 'a TOML table [uncertain] of KEY = "KIND:ARGS"',
+                                 f"in {source}")
         if model is not None and model != cls.MODEL:
             raise ParameterError("model", model, f"'{cls.MODEL}' for this parameter set", f"in {source}")
         if "parameters" in data:

@@ -368,9 +368,13 @@ def _write_atomic(path: Path, write) -> None:
         raise
 
 
-def _open_out_dir(out_dir: Path, meta: dict) -> None:
+def _open_out_dir(out_dir: Path, meta: dict, meta_name: str = "sweep_meta.json") -> None:
+    """Creates a chunk store (or reopens one with the same settings `meta`, kept in `meta_name`).
+
+    The chunk store is shared by `sweep` and `shimmy_jax.risk`; each names its own metadata file.
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
-    meta_path = out_dir / "sweep_meta.json"
+    meta_path = out_dir / meta_name
     if meta_path.exists():
         try:
             old = json.loads(meta_path.read_text(encoding="utf-8"))
@@ -381,21 +385,21 @@ def _open_out_dir(out_dir: Path, meta: dict) -> None:
             diff = sorted(k for k in set(old) | set(meta) if old.get(k) != meta.get(k))
             raise ArgumentError(
                 "out_dir", str(out_dir),
-                "an empty directory or one holding chunks of a sweep with the same settings "
+                "an empty directory or one holding chunks of a run with the same settings "
                 "(use another directory, or delete this one to start over)",
-                f"it holds a sweep with different settings: {', '.join(diff)}")
+                f"it holds a run with different settings: {', '.join(diff)}")
     else:
         stray = sorted(p.name for p in out_dir.glob("chunk_*.npz"))
         if stray:
             raise ArgumentError("out_dir", str(out_dir), "a directory without chunk files of unknown origin",
-                                f"it holds {stray[0]} but no sweep_meta.json")
+                                f"it holds {stray[0]} but no {meta_name}")
         text = json.dumps(meta, indent=1, sort_keys=True).encode()
         _write_atomic(meta_path, lambda fh: fh.write(text))
 
 
-def _clear_out_dir(out_dir: Path) -> None:
-    """Deletes a sweep's chunks, metadata and temporaries (the caller holds the lock, which stays)."""
-    for path in [*out_dir.glob("chunk_*.npz"), *out_dir.glob(".*.tmp"), out_dir / "sweep_meta.json"]:
+def _clear_out_dir(out_dir: Path, meta_name: str = "sweep_meta.json") -> None:
+    """Deletes a store's chunks, metadata and temporaries (the caller holds the lock, which stays)."""
+    for path in [*out_dir.glob("chunk_*.npz"), *out_dir.glob(".*.tmp"), out_dir / meta_name]:
         if path.exists():
             path.unlink()
 
@@ -418,10 +422,10 @@ def _acquire_lock(out_dir: Path):
     return fh
 
 
-def _digest(data: dict) -> np.ndarray:
-    """SHA-256 of a chunk's fields, stored beside them and checked on reading."""
+def _digest(data: dict, fields: tuple[str, ...] = _FIELDS) -> np.ndarray:
+    """SHA-256 of a chunk's `fields`, stored beside them and checked on reading."""
     h = hashlib.sha256()
-    for f in _FIELDS:
+    for f in fields:
         a = np.ascontiguousarray(data[f])
         h.update(f.encode())
         h.update(str(a.dtype).encode())
@@ -439,21 +443,26 @@ def _settings_digest(settings: dict) -> np.ndarray:
     return np.frombuffer(hashlib.sha256(text).digest(), dtype=np.uint8)
 
 
-def _load_chunk(path: Path, n: int, settings_sha: np.ndarray | None = None) -> dict | None:
+def _load_chunk(path: Path, n: int, settings_sha: np.ndarray | None = None, fields: tuple[str, ...] = _FIELDS,
+                shapes: dict | None = None) -> dict | None:
     """A chunk's fields, or None for a damaged chunk, one of another shape or (with `settings_sha`) one
-    written by a sweep with other settings."""
+    written by a run with other settings.
+
+    Every field has shape (n,) unless `shapes` gives it another (a sweep's lanes; `risk` keeps per-sample
+    rows of several numbers)."""
     try:
         with open(path, "rb") as fh, np.load(fh) as z:
-            data = {f: z[f] for f in _FIELDS}
+            data = {f: z[f] for f in fields}
             digest = z["sha256"]
             owner = z["settings_sha256"] if "settings_sha256" in z.files else None
     except Exception:  # a damaged or foreign file (e.g. a disk error): recompute the chunk
         return None
-    if not np.array_equal(digest, _digest(data)):  # damaged contents: never read as data
+    if not np.array_equal(digest, _digest(data, fields)):  # damaged contents: never read as data
         return None
     if settings_sha is not None and (owner is None or not np.array_equal(owner, settings_sha)):
         return None
-    return data if all(v.shape == (n,) for v in data.values()) else None
+    shapes = shapes or {}
+    return data if all(v.shape == tuple(shapes.get(f, (n,))) for f, v in data.items()) else None
 
 
 # ----- the sweep --------------------------------------------------------------------------------------
