@@ -11,7 +11,7 @@ import argparse
 import signal
 import sys
 
-from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_stability, _cli_sweep
+from . import _cli_cycles, _cli_optimise, _cli_reproduce, _cli_risk, _cli_stability, _cli_sweep
 from ._cli_common import (
     add_model_options,
     add_out_options,
@@ -117,6 +117,7 @@ COMMANDS = [
     _cli_cycles.register,
     _cli_reproduce.register,
     _cli_optimise.register,
+    _cli_risk.register,
 ]
 
 
