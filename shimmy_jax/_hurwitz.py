@@ -63,6 +63,7 @@ def barycentric_matrix(nodes: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 def hessenberg(A: jnp.ndarray) -> jnp.ndarray:
     """Upper Hessenberg form of a batch of square matrices (..., n, n) by Householder reflections."""
+    A = jnp.asarray(A)
     n = A.shape[-1]
     for k in range(n - 2):
         x = A[..., k + 1:, k]
@@ -85,6 +86,7 @@ def charpoly_hessenberg(H: jnp.ndarray) -> jnp.ndarray:
 
     La Budde's recurrence; the leading coefficient is 1.
     """
+    H = jnp.asarray(H)
     n = H.shape[-1]
     batch = H.shape[:-2]
 
@@ -166,8 +168,15 @@ def _direct_core(model, params, speeds):
     return ~stable | ~ok, jnp.all(ok, axis=1)
 
 
+def _bucket(n: int, smallest: int) -> int:
+    return max(smallest, 1 << max(0, int(n) - 1).bit_length())
+
+
 def unstable_grid(model, params, speeds) -> tuple[np.ndarray, np.ndarray]:
     """Whether each set's straight run is unstable at each speed (max Re lambda > 0), without eigenvalues.
+
+    The batch is padded to a power of two of sets (at least 64) and the grid to a multiple of 16 speeds
+    (repeating the last), so that runs of similar sizes share one compiled program.
 
     Args:
         model: the gear model.
@@ -179,13 +188,19 @@ def unstable_grid(model, params, speeds) -> tuple[np.ndarray, np.ndarray]:
         failed (such a set is counted unstable at every speed).
     """
     speeds = np.asarray(speeds, np.float64)
+    n_sets = int(np.shape(getattr(params, params.keys()[0]))[0])
+    n_pad = _bucket(n_sets, 64)
+    sel = np.concatenate([np.arange(n_sets), np.zeros(n_pad - n_sets, np.int64)])
+    padded = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[sel], params)
+    n_v = speeds.size
+    grid = np.concatenate([speeds, np.full(-(-n_v // 16) * 16 - n_v, speeds[-1])])
     n = model.n_states
     lo, hi = float(speeds.min()), float(speeds.max())
     if hi > lo:
         nodes = chebyshev_nodes(lo, hi, n + 1)
-        interp = barycentric_matrix(nodes, speeds)
-        unstable, affine, ok = _affine_core(model, params, jnp.asarray(nodes), jnp.asarray(interp))
-        if bool(jnp.all(affine)):
-            return np.asarray(unstable), np.asarray(ok)
-    unstable, ok = _direct_core(model, params, jnp.asarray(speeds))
-    return np.asarray(unstable), np.asarray(ok)
+        interp = barycentric_matrix(nodes, grid)
+        unstable, affine, ok = _affine_core(model, padded, jnp.asarray(nodes), jnp.asarray(interp))
+        if bool(jnp.all(affine[:n_sets])):
+            return np.asarray(unstable)[:n_sets, :n_v], np.asarray(ok)[:n_sets]
+    unstable, ok = _direct_core(model, padded, jnp.asarray(grid))
+    return np.asarray(unstable)[:n_sets, :n_v], np.asarray(ok)[:n_sets]
