@@ -131,12 +131,62 @@ _TUNE_FLAGS = {"C_psi bounds": "--c-min/--c-max", "C_psi lower bound": "--c-min"
                "k_bounds": "--k-min/--k-max"}
 
 
+def _cmd_tune_risk(args, model, params) -> int:
+    from ._cli_risk import load_uncertain
+    from ._risk import tune_damper_risk
+
+    for opt, value, default in (("--fz-min", args.fz_min, None), ("--fz-max", args.fz_max, None),
+                                ("--margin", args.margin, 0.0), ("--free", args.free, "C_psi"),
+                                ("--k-min", args.k_min, None), ("--k-max", args.k_max, None)):
+        if value != default:
+            raise ArgumentError(opt, value, "not with --max-risk (make F_z uncertain instead of a load range; "
+                                "only C_psi is tuned)")
+    from ._params import parse_number
+
+    max_risk = parse_number("--max-risk", args.max_risk, "open:0:1")
+    dists = load_uncertain(args, model.Params)
+    if args.samples < 1:
+        raise ArgumentError("--samples", args.samples, "an integer >= 1")
+    flags = {"v_min": "--v-min", "v_max": "--v-max", "c_bounds": "--c-min/--c-max", "samples": "--samples",
+             "seed": "--seed", "max_risk": "--max-risk", "uncertain": "--uncertain", "load_rule": "--load-rule"}
+    with translate_errors(flags):
+        from ._stability import check_speed_range
+
+        check_speed_range(args.v_min, args.v_max)
+        if not 0 < args.c_min < args.c_max:
+            raise ArgumentError("c_bounds", (args.c_min, args.c_max), "0 < lower < upper (N m s/rad)")
+    out = prepare_out(args.out, ["tuning_risk.json", "tuned_params.toml"], args.force) if args.out else None
+    with translate_errors(flags):
+        r = tune_damper_risk(model, params, dists, args.v_min, args.v_max, max_risk=max_risk, samples=args.samples,
+                             seed=args.seed, load_rule=args.load_rule, c_bounds=(args.c_min, args.c_max),
+                             criterion=args.risk_criterion)
+    data = r.to_json_dict()
+    if out is not None:
+        write_json(out / "tuning_risk.json", dict(data, message=r.message, criterion=args.risk_criterion,
+                                                   uncertain=[d.spec() for d in dists],
+                                                   surrogate_log=r.surrogate_log,
+                                                   evaluations=[list(e) for e in r.evaluations]))
+        write_text(out / "tuned_params.toml", r.params.to_toml())
+    if args.json:
+        print(dumps_json(data))
+    else:
+        print(r.summary() + (f"; wrote {out}/" if out is not None else ""))
+    if not r.converged:
+        print(f"shimmy-jax tune-damper: {r.message}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def _cmd_tune(args) -> int:
     import jax.numpy as jnp
 
     from ._optimise import _abscissa_grid, check_tune_args, tune_damper
 
     model, params = load_model_and_params(args)
+    if args.max_risk is not None:
+        return _cmd_tune_risk(args, model, params)
+    if args.uncertain:
+        raise ArgumentError("--uncertain", args.uncertain[0], "only with --max-risk P (design under uncertainty)")
     if (args.fz_min is None) != (args.fz_max is None):
         raise ArgumentError("--fz-min/--fz-max", (args.fz_min, args.fz_max), "both or neither (N)")
     fz = None if args.fz_min is None else (args.fz_min, args.fz_max)
@@ -261,6 +311,19 @@ def register(sub) -> None:
     p.add_argument("--k-min", type=float, default=None, help="lower bound of K_psi, N m/rad (needed with K_psi free)")
     p.add_argument("--k-max", type=float, default=None, help="upper bound of K_psi, N m/rad (needed with K_psi free)")
     p.add_argument("--iterations", type=int, default=200, help="optax iterations (default: 200)")
+    r = p.add_argument_group("design under uncertainty (with --max-risk)")
+    from ._cli_risk import add_uncertain_option
+
+    add_uncertain_option(r)
+    r.add_argument("--max-risk", default=None, metavar="P",
+                   help="find the smallest nominal C_psi whose probability of shimmy (an unstable straight run at "
+                        "some speed in [--v-min, --v-max]) under the --uncertain distributions is below P: a smooth "
+                        "surrogate (sigmoid of a soft maximum of max Re lambda) for the gradient, then an exact "
+                        "Monte Carlo bisection; an uncertain C_psi is a tolerance scaled with the nominal")
+    r.add_argument("--samples", type=int, default=10000, help="samples of the exact Monte Carlo check (10000)")
+    r.add_argument("--seed", type=int, default=0, help="PRNG seed of the samples (default: 0)")
+    r.add_argument("--risk-criterion", default="upper", choices=("upper", "estimate"),
+                   help="upper (default): the 95 %% Wilson interval lies below P; estimate: the estimate does")
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
     add_out_options(p, None)
     p.set_defaults(func=_cmd_tune)

@@ -296,3 +296,38 @@ def test_cli_bad_input_is_one_line(tmp_path, capsys, argv, needle):
     err = capsys.readouterr().err
     assert rc == 2 and needle in err and "Traceback" not in err and err.count("\n") == 1, err
     assert not (out / "risk.json").exists()
+
+
+# ----- design under uncertainty ----------------------------------------------------------------------------
+@pytest.mark.parametrize("argv,needle", [
+    (["--max-risk", "1e-3"], "--uncertain"),
+    (["--max-risk", "2", "--uncertain", "K_psi=lognormal:32597:0.05"], "--max-risk"),
+    (["--max-risk", "1e-3", "--uncertain", "K_psi=lognormal:32597:0.05", "--fz-min", "8000", "--fz-max", "9000"],
+     "--fz-min"),
+    (["--uncertain", "K_psi=lognormal:32597:0.05"], "only with --max-risk"),
+    (["--max-risk", "1e-3", "--uncertain", "K_psi=lognormal:32597:0.05", "--samples", "100"], "--samples"),
+])
+def test_tune_damper_risk_refusals(capsys, argv, needle):
+    rc = main(["tune-damper", "--preset", "paper-calibrated", "--load-rule"] + argv)
+    err = capsys.readouterr().err
+    assert rc == 2 and needle in err and "Traceback" not in err and err.count("\n") == 1, err
+
+
+@pytest.mark.slow
+def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
+    from shimmy_jax._risk import tune_damper_risk
+
+    d = parse_uncertain(["C_psi=uniform:13.77:16.84", "K_psi=lognormal:32597:0.05", "M_s=uniform:675:825"], P)
+    r = tune_damper_risk(MODEL, calibrated, d, 1.0, 80.0, max_risk=1e-3, samples=4000, load_rule=True,
+                         criterion="upper")
+    assert r.converged and r.verified and r.ci95[1] <= 1e-3
+    counts = dict(r.evaluations)
+    below = [c for c, p in counts.items() if c < r.C_psi]
+    assert below and counts[max(below)] > 0  # just below the answer some sample shimmies: the answer is minimal
+    assert max(below) >= r.C_psi * (1 - 2e-3)
+    # Independent of the tuning's own bookkeeping: the risk run at the tuned nominal (C_psi draws scaled).
+    scale = r.C_psi / d[0].median
+    lo, hi = 13.77 * scale, 16.84 * scale
+    check = risk(MODEL, calibrated.replace(C_psi=r.C_psi), [Uncertain("C_psi", "uniform", (lo, hi))] + d[1:],
+                 np.linspace(1.0, 80.0, 100), samples=4000, load_rule=True, progress=False)
+    assert check.p_any <= 1e-3

@@ -18,6 +18,7 @@ _ORDER = (
     "stability_maps",
     "damper_tuning",
     "classical_models",
+    "risk",
 )
 
 
