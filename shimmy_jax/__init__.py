@@ -36,6 +36,12 @@ from ._params import G_STANDARD as G_STANDARD
 from ._params import Parameters as Parameters
 from ._params import ParamInfo as ParamInfo
 from ._presets import preset as preset
+from ._risk import RiskResult as RiskResult
+from ._risk import RiskTuneResult as RiskTuneResult
+from ._risk import risk as risk
+from ._risk import sobol_first_order as sobol_first_order
+from ._risk import tune_damper_risk as tune_damper_risk
+from ._risk import wilson_interval as wilson_interval
 from ._runway import FlatRunway as FlatRunway
 from ._runway import HarmonicRunway as HarmonicRunway
 from ._runway import MeasuredRunway as MeasuredRunway
@@ -63,6 +69,8 @@ from ._stability import straight_running as straight_running
 from ._sweep import STRATEGIES as STRATEGIES
 from ._sweep import SweepResult as SweepResult
 from ._sweep import sweep as sweep
+from ._uncertain import Uncertain as Uncertain
+from ._uncertain import parse_uncertain as parse_uncertain
 from .models import MODELS as MODELS
 from .models import NLG5 as NLG5
 from .models import GearModel as GearModel
