@@ -683,6 +683,17 @@ def tune_damper_risk(
             factor = np.ones(m)
         return b, factor
 
+    # Shimmying samples allowed at the answer (checked before any solve).
+    if criterion == "estimate":
+        allowed = math.floor(max_risk * samples + 1e-9)
+    else:  # the largest count whose Wilson upper end is <= max_risk (-1: none, more samples needed)
+        counts = np.arange(0, int(max_risk * samples) + 2)
+        fine = wilson_interval(counts, samples)[1] <= max_risk
+        allowed = int(counts[fine].max()) if fine.any() else -1
+    if allowed < 0:
+        raise ArgumentError("samples", samples, f"at least {math.ceil(Z95**2 * (1 - max_risk) / max_risk)} samples "
+                            f"for criterion 'upper' at max_risk = {max_risk:g} (the 95 % interval of zero shimmying "
+                            "samples must lie below it)")
     # ----- 1. smooth surrogate ---------------------------------------------------------------------
     u_s = draw_uniforms(seed, 2**31, int(surrogate_samples), k)  # a stream apart from the exact check's chunks
     b_s, f_s = batch_for(u_s, int(surrogate_samples))
@@ -748,16 +759,6 @@ def tune_damper_risk(
         evaluations.append((cval, n_any / samples))
         return n_any
 
-    if criterion == "estimate":
-        allowed = math.floor(max_risk * samples + 1e-9)
-    else:  # the largest count whose Wilson upper end is <= max_risk (-1: none, more samples needed)
-        counts = np.arange(0, int(max_risk * samples) + 2)
-        fine = wilson_interval(counts, samples)[1] <= max_risk
-        allowed = int(counts[fine].max()) if fine.any() else -1
-    if allowed < 0:
-        raise ArgumentError("samples", samples, f"at least {math.ceil(Z95**2 * (1 - max_risk) / max_risk)} samples "
-                            f"for criterion 'upper' at max_risk = {max_risk:g} (the 95 % interval of zero shimmying "
-                            "samples must lie below it)")
     ok = lambda cval: p_exact(cval) <= allowed  # noqa: E731
     lo = hi = float(np.clip(c_s, c_lo, c_hi))
     converged = True
