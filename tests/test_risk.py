@@ -331,3 +331,20 @@ def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
     check = risk(MODEL, calibrated.replace(C_psi=r.C_psi), [Uncertain("C_psi", "uniform", (lo, hi))] + d[1:],
                  np.linspace(1.0, 80.0, 100), samples=4000, load_rule=True, progress=False)
     assert check.p_any <= 1e-3
+
+
+def test_amplitude_measure_matches_a_direct_sweep(calibrated):
+    """The amplitude measure counts exactly the runs of a direct sweep of the same sets whose amplitude exceeds
+    the limit."""
+    from shimmy_jax._risk import draw_params
+    from shimmy_jax._uncertain import draw_uniforms
+
+    d = parse_uncertain(["C_psi=uniform:5:40"], P)
+    speeds = np.array([10.0, 25.0, 60.0])
+    opts = dict(t_final=1.0, window=0.3)
+    r = risk(MODEL, calibrated, d, speeds, samples=16, chunk_size=16, measure="amplitude", limit=0.01,
+             sweep_options=opts, progress=False)
+    batch = draw_params(calibrated, d, draw_uniforms(0, 0, 16, 1))
+    amp = sj.sweep(batch, speeds, model=MODEL, progress=False, **opts).amplitude_rad[:, 0, :]
+    assert np.array_equal(r.unstable_counts, np.sum(amp > 0.01, axis=1))
+    assert 0 < r.unstable_counts[1] < 16  # the band: some shimmy at 25 m/s, not all
