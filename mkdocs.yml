@@ -71,6 +71,7 @@ nav:
       - Limit cycles: cycles.md
       - Freeplay, friction, dampers: freeplay.md
       - Rollouts and take-off runs: rollout.md
+      - Risk under uncertainty: risk.md
       - Gradients and design: optimisation.md
       - Calibration: calibration.md
       - The paper, reproduced: reproduction.md
@@ -80,6 +81,7 @@ nav:
       - Stability: notebooks/02_stability.ipynb
       - Damper tuning: notebooks/03_damper_tuning.ipynb
       - Freeplay: notebooks/04_freeplay.ipynb
+      - Risk: notebooks/05_risk.ipynb
       - Rollouts: notebooks/06_rollout.ipynb
   - API reference:
       - Simulation: reference/simulation.md
@@ -89,5 +91,6 @@ nav:
       - Stability: reference/stability.md
       - Limit cycles: reference/cycles.md
       - Rollouts: reference/rollouts.md
+      - Risk: reference/risk.md
       - Gradients and design: reference/design.md
       - Errors: reference/errors.md

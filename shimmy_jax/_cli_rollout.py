@@ -29,7 +29,7 @@ FLAGS = {"v0": "--v0-kmh", "v_end": "--v-end-kmh", "decel": "--decel", "accel": 
 KMH = {"v0", "v_end"}
 
 
-def add_profile_options(p, t_final_default=None) -> None:
+def add_profile_options(p, t_final_default=None, seed_help="PRNG seed of the random runway (default: 0)") -> None:
     """The speed-profile, runway and solver options of a rollout (shared with `tune-damper --objective rollout`)."""
     g = p.add_argument_group("speed profile")
     g.add_argument("--v0-kmh", default=None, help="initial speed in km/h (default: 200 with --decel, 0 with --accel)")
@@ -51,7 +51,7 @@ def add_profile_options(p, t_final_default=None) -> None:
     r.add_argument("--profile", metavar="CSV", help="measured runway: CSV of distance (m), height (m)")
     r.add_argument("--realisations", type=int, default=None,
                    help="random runway profiles per deceleration (default: 4 for rough, 1 otherwise)")
-    r.add_argument("--seed", type=int, default=0, help="PRNG seed of the random runway (default: 0)")
+    r.add_argument("--seed", type=int, default=0, help=seed_help)
     r.add_argument("--sigma-r", default="0.032", help="RMS roughness height in m (default: 0.032, 'very poor')")
     r.add_argument("--alpha-r", default="0.127", help="roughness index in rad/m (default: 0.127)")
     r.add_argument("--n-harmonics", type=int, default=128, help="harmonics of the random profile (default: 128)")

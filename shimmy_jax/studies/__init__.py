@@ -20,6 +20,7 @@ _ORDER = (
     "classical_models",
     "freeplay",
     "rollout",
+    "risk",
 )
 
 
