@@ -7,7 +7,9 @@ import contextlib
 import json
 import math
 import os
+import sys
 import tempfile
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -129,12 +131,25 @@ def load_model_and_params(args):
     if args.params:
         params = model.Params.from_toml(args.params, base=params)
         _refuse_batches(params, args.params)
+        _warn_unused_uncertain(args)
     params = params.replace(**model.Params.parse_overrides(args.set))
     if args.load_rule:
         if not hasattr(params, "with_load_rule"):
             raise ArgumentError("--load-rule", True, f"models with M_s and F_z (not '{model.name}')")
         params = params.with_load_rule()
     return model, params
+
+
+def _warn_unused_uncertain(args) -> None:
+    """A parameter file's [uncertain] table is read by `risk` and `tune-damper --max-risk` only: any other
+    command runs the nominal values, and says so rather than ignore the table silently."""
+    if args.command == "risk" or (args.command == "tune-damper" and getattr(args, "max_risk", None) is not None):
+        return
+    with open(args.params, "rb") as fh:
+        data = tomllib.load(fh)
+    if data.get("uncertain"):
+        print(f"shimmy-jax {args.command}: warning: the [uncertain] table of {args.params} is read only by "
+              "`risk` and `tune-damper --max-risk`; this command runs the nominal values", file=sys.stderr)
 
 
 def _refuse_batches(params, source: str) -> None:

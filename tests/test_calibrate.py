@@ -64,6 +64,7 @@ critical_speeds_kmh = [33.0, 210.0]
 """
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_band_fit_reproduces_targets_by_independent_scan(tmp_path):
     path = tmp_path / "t.toml"
     path.write_text(BANDS)

@@ -48,6 +48,7 @@ def standard_params_module():
     return sj.NLG5Params.from_dict(STANDARD)
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_cycle_matches_long_simulation(standard_params_module):
     p = standard_params_module
     cyc = find_cycle(p, 30.0)

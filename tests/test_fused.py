@@ -199,6 +199,7 @@ _DEVICES_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_fused_bit_identical_on_four_devices_and_one(tmp_path):
     """Four CPU devices (jax_num_cpu_devices, set before JAX starts: a subprocess), four blocks of
     2 lanes on a rough runway: every field has the same bits as on one device. The Diffrax strategies

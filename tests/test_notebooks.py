@@ -7,7 +7,8 @@ import pytest
 from nbclient import NotebookClient
 
 NOTEBOOKS = sorted((Path(__file__).parent.parent / "notebooks").glob("*.ipynb"))
-FAST = {"01_quickstart.ipynb"}  # the others take about a minute each here: in the slow set (.ci/run runs it)
+FAST: set[str] = set()  # each takes 20 s to a minute here: all in the slow set (.ci/run runs it, and its docs build
+# executes every notebook again)
 
 
 @pytest.mark.parametrize("path", [p if p.name in FAST else pytest.param(p, marks=pytest.mark.slow) for p in NOTEBOOKS],

@@ -113,6 +113,7 @@ def test_repeated_random_kills_then_resume_equal_uninterrupted(tmp_path):
     np.testing.assert_array_equal(resumed.status, fresh.status)
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_vmap_strategy_bit_identical_across_chunk_sizes():
     """Independent lanes (vmap) give the same bits whatever the chunking."""
     runs = {c: sj.sweep(**_args(None, chunk_size=c, strategy="vmap")) for c in (2, 8, 24)}

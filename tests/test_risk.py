@@ -348,3 +348,14 @@ def test_amplitude_measure_matches_a_direct_sweep(calibrated):
     amp = sj.sweep(batch, speeds, model=MODEL, progress=False, **opts).amplitude_rad[:, 0, :]
     assert np.array_equal(r.unstable_counts, np.sum(amp > 0.01, axis=1))
     assert 0 < r.unstable_counts[1] < 16  # the band: some shimmy at 25 m/s, not all
+
+
+def test_other_commands_say_they_ignore_the_uncertain_table(tmp_path, capsys):
+    """Only `risk` and `tune-damper --max-risk` draw from a file's [uncertain] table; `stability` runs the
+    nominal gear and warns that it does (no table is ignored silently)."""
+    f = tmp_path / "gear.toml"
+    f.write_text('C_psi = 15.0\n\n[uncertain]\nC_psi = "uniform:10:20"\n', encoding="utf-8")
+    assert main(["stability", "--params", str(f), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert "unstable_intervals_mps" in json.loads(out)
+    assert "[uncertain] table" in err and "nominal values" in err

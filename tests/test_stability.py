@@ -200,6 +200,7 @@ def test_batch_equals_loop_of_single_sets(model, standard):
 
 
 # ----- sensitivities ------------------------------------------------------------------------------
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_sensitivities_match_finite_differences(model, standard, standard_report):
     speeds = standard_report.critical_speeds_mps
     sens = sj.critical_speed_sensitivities(model, standard, speeds)
