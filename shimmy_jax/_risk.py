@@ -290,6 +290,11 @@ def _chunk_amplitude(model, params, speeds, limit, sweep_options):
 
 
 # ----- the run ------------------------------------------------------------------------------------
+MAX_SAMPLES = 10**9
+"""The most samples one call draws: 10^9 samples x 100 speeds of the stability measure take about two days on
+this project's 2-core machine (10^5 in 16 s, docs/performance.md); more is a mistake, not a study."""
+
+
 def _check_int(name, value, lo, hi=None):
     bad = isinstance(value, bool) or not isinstance(value, (int, np.integer))
     if bad or value < lo or (hi is not None and value > hi):
@@ -374,7 +379,7 @@ def risk(
     v = np.atleast_1d(model.check_speed(speeds, "speeds")).astype(np.float64)
     if v.ndim != 1 or v.size < 1 or np.any(v <= 0) or np.any(np.diff(v) <= 0):
         raise ArgumentError("speeds", speeds, "a 1-D increasing array of speeds > 0 (m/s)")
-    samples = _check_int("samples", samples, 1)
+    samples = _check_int("samples", samples, 1, MAX_SAMPLES)
     seed = _check_int("seed", seed, 0, 2**32 - 1)
     if measure not in MEASURES:
         raise ArgumentError("measure", measure, " or ".join(f"'{m}'" for m in MEASURES))
@@ -396,7 +401,8 @@ def risk(
     chunk_size = _check_int("chunk_size", DEFAULT_CHUNK[measure] if chunk_size is None else chunk_size, 1)
     if target_ci is not None and not (isinstance(target_ci, (int, float)) and 0 < target_ci < 1):
         raise ArgumentError("target_ci", target_ci, "a width 0 < target_ci < 1 of the 95 % interval")
-    max_samples = _check_int("max_samples", max_samples, samples)
+    if target_ci is not None:  # the cap of the draws that --target-ci adds (none without it)
+        max_samples = _check_int("max_samples", max_samples, samples)
 
     nom = nominal(params, uncertain, load_rule=load_rule)
     v_star = _worst_nominal_speed(model, nom, v) if measure == "stability" else None
@@ -659,7 +665,7 @@ def tune_damper_risk(
     c_lo, c_hi = (float(x) for x in c_bounds)
     if not 0 < c_lo < c_hi:
         raise ArgumentError("c_bounds", c_bounds, "0 < lower < upper (N m s/rad)")
-    samples = _check_int("samples", samples, 1)
+    samples = _check_int("samples", samples, 1, MAX_SAMPLES)
     seed = _check_int("seed", seed, 0, 2**32 - 1)
     uncertain = list(uncertain or [])
     if not uncertain:

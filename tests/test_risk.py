@@ -359,3 +359,13 @@ def test_other_commands_say_they_ignore_the_uncertain_table(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert "unstable_intervals_mps" in json.loads(out)
     assert "[uncertain] table" in err and "nominal values" in err
+
+
+def test_sample_counts_refused_with_their_range(calibrated):
+    """An absurd sample count is refused up front, naming `samples` and its range; `max_samples` (the
+    cap of `target_ci`'s draws) does not limit a run without a target."""
+    d = sj.parse_uncertain(["C_psi=uniform:10:20"], sj.NLG5Params)
+    with pytest.raises(ArgumentError, match=r"samples = 1000000001 .*<= 1000000000"):
+        risk(MODEL, calibrated, d, [V_TEST], samples=10**9 + 1, progress=False)
+    r = risk(MODEL, calibrated, d, [V_TEST], samples=40, max_samples=10, chunk_size=CHUNK, progress=False)
+    assert r.samples == 40
