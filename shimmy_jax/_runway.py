@@ -309,27 +309,7 @@ class MeasuredRunway(Runway):
     @classmethod
     def from_csv(cls, path: str | Path) -> MeasuredRunway:
         """Reads a CSV of `distance,height` rows (m); one optional header row is skipped."""
-        path = Path(path)
-        try:
-            with path.open(newline="", encoding="utf-8") as fh:
-                rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ArgumentError("runway profile", str(path), "a readable CSV file of distance,height",
-                                str(exc)) from None
-        data = []
-        for i, row in enumerate(rows):
-            try:
-                if len(row) < 2:
-                    raise ValueError
-                data.append((float(row[0]), float(row[1])))
-            except ValueError:
-                if i == 0:
-                    continue  # header
-                raise ArgumentError("runway profile", f"{path}, row {i + 1}: {row!r}",
-                                    "rows of two numbers: distance (m), height (m)") from None
-        if len(data) < 2:
-            raise ArgumentError("runway profile", str(path), "a CSV with at least 2 rows of distance,height")
-        arr = np.asarray(data)
+        arr = read_pairs(path, "runway profile", "distance,height", "distance (m), height (m)")
         return cls.from_arrays(arr[:, 0], arr[:, 1])
 
     @property
@@ -428,3 +408,30 @@ class TabulatedRunway(Runway):
         q = h0 * q0 + h1 * d0 + h2 * c0 + h3 * q1 + h4 * d1 + h5 * c1
         dq = (g0 * (q0 - q1) + g1 * d0 + g2 * c0 + g4 * d1 + g5 * c1) / h
         return q, dq
+
+
+def read_pairs(path, name: str, columns: str, units: str) -> np.ndarray:
+    """The rows of two numbers of a CSV file (an optional header row skipped), shape (n, 2), n >= 2.
+
+    Raises:
+        ArgumentError: naming `name`, the file (and the row) and what is accepted.
+    """
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8") as fh:
+            rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ArgumentError(name, str(path), f"a readable CSV file of {columns}", str(exc)) from None
+    data = []
+    for i, row in enumerate(rows):
+        try:
+            if len(row) < 2:
+                raise ValueError
+            data.append((float(row[0]), float(row[1])))
+        except ValueError:
+            if i == 0:
+                continue  # header
+            raise ArgumentError(name, f"{path}, row {i + 1}: {row!r}", f"rows of two numbers: {units}") from None
+    if len(data) < 2:
+        raise ArgumentError(name, str(path), f"a CSV with at least 2 rows of {columns}")
+    return np.asarray(data)

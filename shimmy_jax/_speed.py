@@ -19,7 +19,6 @@ Checks happen in the eager constructors (`constant_speed`, `linear_speed`,
 
 from __future__ import annotations
 
-import csv
 import math
 from pathlib import Path
 
@@ -31,6 +30,7 @@ from jaxtyping import Array, Float
 
 from ._errors import ArgumentError
 from ._params import check_arg
+from ._runway import read_pairs
 
 __all__ = ["SpeedProfile", "LinearSpeed", "TabulatedSpeed", "constant_speed", "linear_speed"]
 
@@ -259,26 +259,7 @@ class TabulatedSpeed(SpeedProfile):
     @classmethod
     def from_csv(cls, path: str | Path) -> TabulatedSpeed:
         """Reads a CSV of `t,V` rows (s, m/s); one optional header row is skipped."""
-        path = Path(path)
-        try:
-            with path.open(newline="", encoding="utf-8") as fh:
-                rows = [r for r in csv.reader(fh) if r and any(c.strip() for c in r)]
-        except (OSError, UnicodeDecodeError) as exc:
-            raise ArgumentError("speed profile", str(path), "a readable CSV file of t,V", str(exc)) from None
-        data = []
-        for i, row in enumerate(rows):
-            try:
-                if len(row) < 2:
-                    raise ValueError
-                data.append((float(row[0]), float(row[1])))
-            except ValueError:
-                if i == 0:
-                    continue  # header
-                raise ArgumentError("speed profile", f"{path}, row {i + 1}: {row!r}",
-                                    "rows of two numbers: t (s), V (m/s)") from None
-        if len(data) < 2:
-            raise ArgumentError("speed profile", str(path), "a CSV with at least 2 rows of t,V")
-        arr = np.asarray(data)
+        arr = read_pairs(path, "speed profile", "t,V", "t (s), V (m/s)")
         try:
             return cls.from_arrays(arr[:, 0], arr[:, 1])
         except ArgumentError as exc:
