@@ -2,8 +2,14 @@
 
 Importing the package switches JAX to float64 (`jax_enable_x64`): states,
 parameters and time are float64 throughout, because stability margins and
-gradients near a Hopf point need more than single precision.
+gradients near a Hopf point need more than single precision. It also turns off
+XLA:CPU's concurrency-optimised scheduler, which can deadlock batched eigen-analyses
+(see `shimmy_jax._xla_flags`); import shimmy_jax before running any JAX computation.
 """
+
+from . import _xla_flags
+
+_xla_flags.apply()
 
 import jax as _jax
 
