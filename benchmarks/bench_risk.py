@@ -8,7 +8,8 @@ Each size runs in a fresh process (compilation included in its first call; the p
 compilation cache is not used) and calls `risk` REPEATS times: the first call's wall time holds the
 compilation, the best of the others is the run time. Peak resident memory from `getrusage`, for
 10^4 and 10^5 samples, shows that memory does not grow with N. The eigenvalue route is timed on
-1024 samples x 100 speeds (batched `jnp.linalg.eigvals`) for comparison.
+1024 samples x 100 speeds (batched `jnp.linalg.eigvals`) for comparison. Every size runs on one CPU
+device and then sharded over one CPU device per core (`jax_num_cpu_devices`), side by side.
 
 Run: python benchmarks/bench_risk.py [N ...]   (default: 10000 100000)
 """
@@ -21,6 +22,7 @@ import time
 CHILD = """
 import resource, sys, time
 import numpy as np, jax, jax.numpy as jnp
+jax.config.update("jax_num_cpu_devices", int(sys.argv[4]))
 import shimmy_jax as sj
 from shimmy_jax._risk import risk, draw_params
 from shimmy_jax._uncertain import parse_uncertain, draw_uniforms
@@ -33,7 +35,7 @@ speeds = np.linspace(1.0, 90.0, 100)
 walls = []
 for _ in range(repeats):
     t0 = time.perf_counter()
-    r = risk(model, base, unc, speeds, samples=n, load_rule=True, progress=False)
+    r = risk(model, base, unc, speeds, samples=n, load_rule=True, progress=False, devices=jax.devices())
     walls.append(time.perf_counter() - t0)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 eig = float("nan")
@@ -53,13 +55,15 @@ def main():
     print(f"{time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, {os.cpu_count()} cores, "
           f"load {os.getloadavg()[0]:.2f}")
     env = dict(os.environ, SHIMMY_JAX_CACHE_DIR="")
-    for i, n in enumerate(sizes):
-        out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(REPEATS), "1" if i == 0 else "0"],
+    cores = os.cpu_count() or 1
+    for i, (n, n_dev) in enumerate((n, d) for n in sizes for d in sorted({1, cores})):
+        out = subprocess.run([sys.executable, "-c", CHILD, str(n), str(REPEATS), "1" if i == 0 else "0", str(n_dev)],
                              capture_output=True, text=True, check=True, env=env).stdout.split()
         walls = [float(x) for x in out[:REPEATS]]
         peak_mib = int(out[REPEATS]) / 1024
         eig, pmax, failed = float(out[REPEATS + 1]), out[REPEATS + 2], out[REPEATS + 3]
-        print(f"N = {n:>7} x 100 speeds: first call {walls[0]:.2f} s (with compilation), best of {REPEATS - 1} "
+        print(f"N = {n:>7} x 100 speeds, {n_dev} device(s): first call {walls[0]:.2f} s (with compilation), "
+              f"best of {REPEATS - 1} "
               f"{min(walls[1:]):.2f} s (runs {', '.join(f'{w:.2f}' for w in walls[1:])}); peak RSS {peak_mib:.0f} MiB; "
               f"max p_unstable {pmax}; failed samples {failed}")
         if eig == eig:

@@ -8,12 +8,14 @@ import sys
 import numpy as np
 
 from ._cli_common import (
+    add_devices_option,
     add_model_options,
     add_out_options,
     atomic_path,
     dumps_json,
     load_model_and_params,
     prepare_out,
+    sweep_devices,
     write_json,
     write_text,
 )
@@ -92,6 +94,7 @@ def register(sub) -> None:
     m.add_argument("--window", default="1", help="final window for the amplitude in s (default: 1)")
     m.add_argument("--rtol", default="1e-6", help="relative tolerance (default: 1e-6)")
     m.add_argument("--atol", default="1e-9", help="absolute tolerance (default: 1e-9)")
+    add_devices_option(g)
     add_out_options(p, "results/risk")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object (nothing else on stdout)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -157,7 +160,7 @@ def _cmd_risk(args) -> int:
         result = risk(model, params, dists, speeds, samples=args.samples, seed=args.seed, measure=args.measure,
                       limit=limit, load_rule=args.load_rule, sweep_options=sweep_options, chunk_size=args.chunk_size,
                       target_ci=target, max_samples=args.max_samples, out_dir=out / CHUNK_DIR, overwrite=args.force,
-                      progress=not args.no_progress)
+                      progress=not args.no_progress, devices=sweep_devices(args))
     except ArgumentError as exc:
         if exc.key == "out_dir":
             locked = "lock" in (exc.reason or "")

@@ -35,7 +35,7 @@ import numpy as np
 from ._stability import _FLAT, straight_running
 
 __all__ = ["chebyshev_nodes", "barycentric_matrix", "hessenberg", "charpoly_hessenberg", "charpoly",
-           "routh_hurwitz_stable", "unstable_grid"]
+           "routh_hurwitz_stable", "unstable_grid", "shard_sets"]
 
 AFFINE_RTOL = 1e-9
 """Relative tolerance (of max |J|) of the check that J(V) is affine in V."""
@@ -168,20 +168,43 @@ def _direct_core(model, params, speeds):
     return ~stable | ~ok, jnp.all(ok, axis=1)
 
 
+def shard_sets(params, devices=None):
+    """A flat batch of parameter sets placed on `devices`, split along the set axis.
+
+    Returns plain device arrays for None or one device. The batch size must divide by the
+    number of devices (`unstable_grid` pads to a whole number of sets per device).
+    """
+    devices = None if devices is None else list(devices)
+    if not devices or len(devices) == 1:
+        if devices:
+            return jax.device_put(params, devices[0])
+        return jax.tree_util.tree_map(jnp.asarray, params)
+    from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+    from ._lanes import put
+
+    sharding = NamedSharding(Mesh(np.asarray(devices), ("sets",)), PartitionSpec("sets"))
+    return jax.tree_util.tree_map(lambda a: put(a, sharding), params)
+
+
 def _bucket(n: int, smallest: int) -> int:
     return max(smallest, 1 << max(0, int(n) - 1).bit_length())
 
 
-def unstable_grid(model, params, speeds) -> tuple[np.ndarray, np.ndarray]:
+def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.ndarray]:
     """Whether each set's straight run is unstable at each speed (max Re lambda > 0), without eigenvalues.
 
-    The batch is padded to a power of two of sets (at least 64) and the grid to a multiple of 16 speeds
-    (repeating the last), so that runs of similar sizes share one compiled program.
+    The batch is padded to a power of two of sets (at least 64; then to a multiple of the device count)
+    and the grid to a multiple of 16 speeds (repeating the last), so that runs of similar sizes share
+    one compiled program.
 
     Args:
         model: the gear model.
         params: a flat batch of parameter sets, every field of shape (N,).
         speeds: the speed grid, m/s, 1-D, every speed > 0.
+        devices: JAX devices to shard the sets over (a one-dimensional mesh); None or one device
+            runs on the default device. Every set is computed on its own, so the answer does not
+            depend on the devices.
 
     Returns:
         (unstable, ok): booleans of shape (N, n_speeds), and (N,) False where an equilibrium solve
@@ -189,9 +212,10 @@ def unstable_grid(model, params, speeds) -> tuple[np.ndarray, np.ndarray]:
     """
     speeds = np.asarray(speeds, np.float64)
     n_sets = int(np.shape(getattr(params, params.keys()[0]))[0])
-    n_pad = _bucket(n_sets, 64)
+    n_dev = 1 if devices is None else max(1, len(list(devices)))
+    n_pad = -(-_bucket(n_sets, 64) // n_dev) * n_dev
     sel = np.concatenate([np.arange(n_sets), np.zeros(n_pad - n_sets, np.int64)])
-    padded = jax.tree_util.tree_map(lambda a: jnp.asarray(a)[sel], params)
+    padded = shard_sets(jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params), devices)
     n_v = speeds.size
     grid = np.concatenate([speeds, np.full(-(-n_v // 16) * 16 - n_v, speeds[-1])])
     n = model.n_states

@@ -261,22 +261,30 @@ def _abscissa_batch(model, params, v):
     return jax.vmap(lambda p: spectral_abscissa(model, p, v))(params)
 
 
-def _abscissa_at(model, params, v):
-    """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s."""
-    return np.asarray(_abscissa_batch(model, params, jnp.asarray(v, jnp.float64)))
+def _abscissa_at(model, params, v, devices=None):
+    """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s; sharded over `devices`."""
+    from ._hurwitz import shard_sets
+
+    n = int(np.shape(getattr(params, params.keys()[0]))[0])
+    n_dev = 1 if devices is None else max(1, len(devices))
+    sel = np.concatenate([np.arange(n), np.zeros(-(-n // n_dev) * n_dev - n, np.int64)])
+    padded = shard_sets(jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params), devices)
+    return np.asarray(_abscissa_batch(model, padded, jnp.asarray(v, jnp.float64)))[:n]
 
 
-def _chunk_stability(model, params, speeds, v_star):
+def _chunk_stability(model, params, speeds, v_star, devices=None):
     from ._hurwitz import unstable_grid
 
-    unstable, ok = unstable_grid(model, params, speeds)
-    margin = _abscissa_at(model, params, v_star)
+    unstable, ok = unstable_grid(model, params, speeds, devices)
+    margin = _abscissa_at(model, params, v_star, devices)
     return unstable, margin, ~ok
 
 
-def _chunk_amplitude(model, params, speeds, limit, sweep_options):
+def _chunk_amplitude(model, params, speeds, limit, sweep_options, devices=None):
     from ._sweep import sweep
 
+    if devices is not None:
+        sweep_options = dict(sweep_options, devices=devices)
     res = sweep(params, speeds, model=model, progress=False, **sweep_options)
     amp = res.amplitude_rad[:, 0, :].T  # (m, n_v)
     status = res.status[:, 0, :].T
@@ -321,6 +329,7 @@ def risk(
     out_dir: str | Path | None = None,
     overwrite: bool = False,
     progress: bool = True,
+    devices=None,
 ) -> RiskResult:
     """The probability of shimmy against speed when some parameters follow distributions.
 
@@ -347,6 +356,10 @@ def risk(
             settings (any N); None keeps nothing.
         overwrite: start over in `out_dir` (its chunks are deleted once this run holds its lock).
         progress: a progress bar over chunks on stderr.
+        devices: JAX devices to shard each chunk's samples over (default: all of `jax.devices()`;
+            on CPU, JAX has one device unless `jax_num_cpu_devices` is set before it starts). Every
+            sample is computed on its own: the counts do not depend on the devices, and chunks
+            stored on one number of devices are reused on another.
 
     Returns:
         `RiskResult`.
@@ -404,6 +417,12 @@ def risk(
     if target_ci is not None:  # the cap of the draws that --target-ci adds (none without it)
         max_samples = _check_int("max_samples", max_samples, samples)
 
+    devices = list(jax.devices() if devices is None else devices)
+    if not devices or not all(isinstance(d, jax.Device) for d in devices):
+        raise ArgumentError("devices", devices, "a non-empty list of JAX devices (jax.devices())")
+    if measure == "amplitude" and "devices" in sweep_options:
+        raise ArgumentError("sweep_options", "devices", "no devices entry (pass risk's own devices argument)")
+
     nom = nominal(params, uncertain, load_rule=load_rule)
     v_star = _worst_nominal_speed(model, nom, v) if measure == "stability" else None
     n_v, k = v.size, len(uncertain)
@@ -459,9 +478,9 @@ def risk(
         u = draw_uniforms(seed, c, chunk_size, k)
         batch = draw_params(params, uncertain, u, load_rule=load_rule, first_sample=c * chunk_size)
         if measure == "stability":
-            unstable, margin, bad = _chunk_stability(model, batch, v, v_star)
+            unstable, margin, bad = _chunk_stability(model, batch, v, v_star, devices)
         else:
-            unstable, margin, bad = _chunk_amplitude(model, batch, v, float(limit), sweep_options)
+            unstable, margin, bad = _chunk_amplitude(model, batch, v, float(limit), sweep_options, devices)
         data = {"unstable": np.packbits(unstable.astype(bool), axis=1), "margin": np.asarray(margin, np.float64),
                 "u": u, "failed": np.asarray(bad, bool)}
         if path is not None:

@@ -369,3 +369,61 @@ def test_sample_counts_refused_with_their_range(calibrated):
         risk(MODEL, calibrated, d, [V_TEST], samples=10**9 + 1, progress=False)
     r = risk(MODEL, calibrated, d, [V_TEST], samples=40, max_samples=10, chunk_size=CHUNK, progress=False)
     assert r.samples == 40
+
+
+_DEVICES_SCRIPT = """
+import sys
+import jax
+jax.config.update("jax_num_cpu_devices", 4)
+import numpy as np
+import shimmy_jax as sj
+from shimmy_jax._risk import risk
+from shimmy_jax._uncertain import parse_uncertain
+
+cal = sj.preset("paper-calibrated").with_load_rule()
+d = parse_uncertain(["C_psi=uniform:5:40", "M_s=uniform:600:1100"], sj.NLG5Params)
+speeds = np.linspace(5.0, 60.0, 12)
+out = {}
+for n in (3, 1):  # 3 devices: 100-sample chunks padded to a whole number of sets per device
+    r = risk(sj.NLG5(), cal, d, speeds, samples=250, chunk_size=100, load_rule=True, progress=False,
+             devices=jax.devices()[:n], out_dir=sys.argv[2] if n == 3 else None)
+    out[f"counts-{n}"], out[f"drivers-{n}"] = r.unstable_counts, np.array(list(r.drivers.values()))
+again = risk(sj.NLG5(), cal, d, speeds, samples=250, chunk_size=100, load_rule=True, progress=False,
+             devices=jax.devices()[:2], out_dir=sys.argv[2])
+out["reused"] = np.array([again.chunks_computed, again.chunks_reused])
+for n in (2, 1):
+    r = risk(sj.NLG5(), cal, parse_uncertain(["C_psi=uniform:5:40"], sj.NLG5Params), [10.0, 25.0], samples=6,
+             chunk_size=6, measure="amplitude", limit=0.01, sweep_options=dict(t_final=0.6, window=0.2),
+             progress=False, devices=jax.devices()[:n])
+    out[f"amplitude-{n}"] = r.unstable_counts
+np.savez(sys.argv[1], **out)
+"""
+
+
+def test_sharded_risk_equals_one_device(tmp_path):
+    """On 3 of 4 CPU devices (a subprocess: the device count is set before JAX starts) the counts and the
+    drivers are those of one device; chunks stored on 3 devices are reused on 2; the amplitude measure
+    sharded over 2 devices counts the same runs."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    path = tmp_path / "out.npz"
+    done = subprocess.run([sys.executable, "-c", _DEVICES_SCRIPT, str(path), str(tmp_path / "store")], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    with np.load(path) as z:
+        np.testing.assert_array_equal(z["counts-3"], z["counts-1"])
+        assert 0 < z["counts-1"].max() < 250  # some sets shimmy somewhere, not all
+        np.testing.assert_allclose(z["drivers-3"], z["drivers-1"], rtol=1e-12, atol=1e-15)
+        np.testing.assert_array_equal(z["reused"], [0, 3])
+        np.testing.assert_array_equal(z["amplitude-2"], z["amplitude-1"])
+
+
+def test_bad_devices_refused(calibrated):
+    d = parse_uncertain(["C_psi=uniform:5:40"], P)
+    for bad in ([], ["cpu:0"]):
+        with pytest.raises(ArgumentError, match="devices"):
+            risk(MODEL, calibrated, d, [20.0], samples=10, progress=False, devices=bad)
