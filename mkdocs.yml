@@ -81,6 +81,7 @@ nav:
       - Stability: notebooks/02_stability.ipynb
       - Damper tuning: notebooks/03_damper_tuning.ipynb
       - Freeplay: notebooks/04_freeplay.ipynb
+      - Risk: notebooks/05_risk.ipynb
       - Rollouts: notebooks/06_rollout.ipynb
   - API reference:
       - Simulation: reference/simulation.md
