@@ -43,11 +43,11 @@ def add_out_options(p: argparse.ArgumentParser, default: str | None) -> None:
     p.add_argument("--force", action="store_true", help="overwrite files that already exist in DIR")
 
 
-def add_devices_option(group) -> None:
+def add_devices_option(group, help: str | None = None) -> None:
     """--devices N: how many devices a batched command runs on (CPU: one per core by default)."""
     group.add_argument("--devices", default=None, metavar="N",
-                       help="devices to run on: on CPU, N CPU devices, each solving its own blocks of runs "
-                            "(default: one per core); on a GPU machine, the first N GPUs (default: all)")
+                       help=help or "devices to run on: on CPU, N CPU devices, each solving its own blocks of runs "
+                                    "(default: one per core); on a GPU machine, the first N GPUs (default: all)")
 
 
 def _devices_count(args) -> int | None:

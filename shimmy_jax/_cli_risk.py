@@ -94,7 +94,8 @@ def register(sub) -> None:
     m.add_argument("--window", default="1", help="final window for the amplitude in s (default: 1)")
     m.add_argument("--rtol", default="1e-6", help="relative tolerance (default: 1e-6)")
     m.add_argument("--atol", default="1e-9", help="absolute tolerance (default: 1e-9)")
-    add_devices_option(g)
+    add_devices_option(g, "devices to share each chunk's samples among: on CPU, N CPU devices (default: 1, "
+                          "which already uses every core); on a GPU machine, the first N GPUs (default: all)")
     add_out_options(p, "results/risk")
     p.add_argument("--json", action="store_true", help="print the result as one JSON object (nothing else on stdout)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
@@ -130,6 +131,18 @@ def _sweep_options(args) -> dict | None:
     return opts
 
 
+def _risk_devices(args):
+    """`--devices`, or by default one device on CPU (XLA spreads one device's chunk over every core: 10^5
+    samples x 100 speeds took 12.1 s on one CPU device and 12.8 s shared among two, docs/performance.md)
+    and every device elsewhere."""
+    import jax
+
+    devices = sweep_devices(args)
+    if devices is None and jax.default_backend() == "cpu":
+        devices = jax.devices()[:1]
+    return devices
+
+
 def _cmd_risk(args) -> int:
     from ._plot_risk import plot_risk
     from ._plotting import save_figure
@@ -160,7 +173,7 @@ def _cmd_risk(args) -> int:
         result = risk(model, params, dists, speeds, samples=args.samples, seed=args.seed, measure=args.measure,
                       limit=limit, load_rule=args.load_rule, sweep_options=sweep_options, chunk_size=args.chunk_size,
                       target_ci=target, max_samples=args.max_samples, out_dir=out / CHUNK_DIR, overwrite=args.force,
-                      progress=not args.no_progress, devices=sweep_devices(args))
+                      progress=not args.no_progress, devices=_risk_devices(args))
     except ArgumentError as exc:
         if exc.key == "out_dir":
             locked = "lock" in (exc.reason or "")

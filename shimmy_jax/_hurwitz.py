@@ -35,7 +35,7 @@ import numpy as np
 from ._stability import _FLAT, straight_running
 
 __all__ = ["chebyshev_nodes", "barycentric_matrix", "hessenberg", "charpoly_hessenberg", "charpoly",
-           "routh_hurwitz_stable", "unstable_grid", "shard_sets"]
+           "routh_hurwitz_stable", "unstable_grid", "map_devices"]
 
 AFFINE_RTOL = 1e-9
 """Relative tolerance (of max |J|) of the check that J(V) is affine in V."""
@@ -168,23 +168,39 @@ def _direct_core(model, params, speeds):
     return ~stable | ~ok, jnp.all(ok, axis=1)
 
 
-def shard_sets(params, devices=None):
-    """A flat batch of parameter sets placed on `devices`, split along the set axis.
+def map_devices(fn, params, *args, devices=None):
+    """`fn(piece, *args)` on each device's equal share of a flat batch of sets; outputs joined on the host.
 
-    Returns plain device arrays for None or one device. The batch size must divide by the
-    number of devices (`unstable_grid` pads to a whole number of sets per device).
+    Each device gets its own contiguous share of the set axis (the batch size must divide by the
+    number of devices: `unstable_grid` pads to a whole number of sets per device) and its own call,
+    dispatched before any result is read, so the devices work at the same time. No computation
+    spans two devices: a program partitioned over several CPU devices (a `NamedSharding` of the
+    set axis) was seen to hang XLA:CPU for ever with every thread idle, on 2 devices of 2 cores.
+
+    Args:
+        fn: a jitted function of (params piece, *args) returning arrays (or a tuple of arrays) whose
+            first axis is the set axis.
+        params: a flat batch of parameter sets (host or device arrays, every field of shape (N,)).
+        *args: further arguments, the same on every device (arrays are copied to each device).
+        devices: JAX devices; None or one device runs a single call (on the default device for None).
+
+    Returns:
+        `fn`'s outputs as NumPy arrays, the shares concatenated in order.
     """
-    devices = None if devices is None else list(devices)
-    if not devices or len(devices) == 1:
+    devices = [] if devices is None else list(devices)
+    if len(devices) <= 1:
         if devices:
-            return jax.device_put(params, devices[0])
-        return jax.tree_util.tree_map(jnp.asarray, params)
-    from jax.sharding import Mesh, NamedSharding, PartitionSpec
-
-    from ._lanes import put
-
-    sharding = NamedSharding(Mesh(np.asarray(devices), ("sets",)), PartitionSpec("sets"))
-    return jax.tree_util.tree_map(lambda a: put(a, sharding), params)
+            params, args = jax.device_put((params, args), devices[0])
+        return jax.tree_util.tree_map(np.asarray, fn(params, *args))
+    n = int(np.shape(getattr(params, params.keys()[0]))[0])
+    share = n // len(devices)
+    if share * len(devices) != n:
+        raise ValueError(f"{n} sets do not divide among {len(devices)} devices")
+    outs = []
+    for i, d in enumerate(devices):
+        piece = jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * share:(i + 1) * share], params)
+        outs.append(fn(*jax.device_put((piece, *args), d)))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
 
 
 def _bucket(n: int, smallest: int) -> int:
@@ -202,9 +218,9 @@ def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.n
         model: the gear model.
         params: a flat batch of parameter sets, every field of shape (N,).
         speeds: the speed grid, m/s, 1-D, every speed > 0.
-        devices: JAX devices to shard the sets over (a one-dimensional mesh); None or one device
-            runs on the default device. Every set is computed on its own, so the answer does not
-            depend on the devices.
+        devices: JAX devices to share the sets among (`map_devices`: one call per device on its
+            share); None or one device runs on the default device. Every set is computed on its
+            own, so the answer does not depend on the devices.
 
     Returns:
         (unstable, ok): booleans of shape (N, n_speeds), and (N,) False where an equilibrium solve
@@ -215,7 +231,7 @@ def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.n
     n_dev = 1 if devices is None else max(1, len(list(devices)))
     n_pad = -(-_bucket(n_sets, 64) // n_dev) * n_dev
     sel = np.concatenate([np.arange(n_sets), np.zeros(n_pad - n_sets, np.int64)])
-    padded = shard_sets(jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params), devices)
+    padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params)
     n_v = speeds.size
     grid = np.concatenate([speeds, np.full(-(-n_v // 16) * 16 - n_v, speeds[-1])])
     n = model.n_states
@@ -223,8 +239,9 @@ def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.n
     if hi > lo:
         nodes = chebyshev_nodes(lo, hi, n + 1)
         interp = barycentric_matrix(nodes, grid)
-        unstable, affine, ok = _affine_core(model, padded, jnp.asarray(nodes), jnp.asarray(interp))
-        if bool(jnp.all(affine[:n_sets])):
-            return np.asarray(unstable)[:n_sets, :n_v], np.asarray(ok)[:n_sets]
-    unstable, ok = _direct_core(model, padded, jnp.asarray(grid))
-    return np.asarray(unstable)[:n_sets, :n_v], np.asarray(ok)[:n_sets]
+        unstable, affine, ok = map_devices(lambda p, a, b: _affine_core(model, p, a, b), padded, nodes, interp,
+                                           devices=devices)
+        if bool(np.all(affine[:n_sets])):
+            return unstable[:n_sets, :n_v], ok[:n_sets]
+    unstable, ok = map_devices(lambda p, g: _direct_core(model, p, g), padded, grid, devices=devices)
+    return unstable[:n_sets, :n_v], ok[:n_sets]

@@ -262,14 +262,14 @@ def _abscissa_batch(model, params, v):
 
 
 def _abscissa_at(model, params, v, devices=None):
-    """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s; sharded over `devices`."""
-    from ._hurwitz import shard_sets
+    """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s; shared among `devices`."""
+    from ._hurwitz import map_devices
 
     n = int(np.shape(getattr(params, params.keys()[0]))[0])
     n_dev = 1 if devices is None else max(1, len(devices))
     sel = np.concatenate([np.arange(n), np.zeros(-(-n // n_dev) * n_dev - n, np.int64)])
-    padded = shard_sets(jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params), devices)
-    return np.asarray(_abscissa_batch(model, padded, jnp.asarray(v, jnp.float64)))[:n]
+    padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params)
+    return map_devices(lambda p, vv: _abscissa_batch(model, p, vv), padded, np.float64(v), devices=devices)[:n]
 
 
 def _chunk_stability(model, params, speeds, v_star, devices=None):
@@ -356,8 +356,9 @@ def risk(
             settings (any N); None keeps nothing.
         overwrite: start over in `out_dir` (its chunks are deleted once this run holds its lock).
         progress: a progress bar over chunks on stderr.
-        devices: JAX devices to shard each chunk's samples over (default: all of `jax.devices()`;
-            on CPU, JAX has one device unless `jax_num_cpu_devices` is set before it starts). Every
+        devices: JAX devices to share each chunk's samples among, one call per device (default:
+            all of `jax.devices()`; on CPU, JAX has one device unless `jax_num_cpu_devices` is set
+            before it starts). Every
             sample is computed on its own: the counts do not depend on the devices, and chunks
             stored on one number of devices are reused on another.
 

@@ -400,10 +400,10 @@ np.savez(sys.argv[1], **out)
 """
 
 
-def test_sharded_risk_equals_one_device(tmp_path):
+def test_risk_on_several_devices_equals_one_device(tmp_path):
     """On 3 of 4 CPU devices (a subprocess: the device count is set before JAX starts) the counts and the
     drivers are those of one device; chunks stored on 3 devices are reused on 2; the amplitude measure
-    sharded over 2 devices counts the same runs."""
+    on 2 devices counts the same runs."""
     import os
     import subprocess
     import sys
