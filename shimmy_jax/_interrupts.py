@@ -8,12 +8,17 @@ computation left running is abandoned (the command line then ends its process wi
 The command line installs `on_signal` for SIGINT and SIGTERM (`install`). It records the signal
 before raising, so that an interrupt swallowed by code in between (a library that catches
 `BaseException`) is raised again at the next `check` or `call`, and the command still ends as
-interrupted.
+interrupted. A signal that arrives inside a garbage-collection callback or a finaliser (JAX's
+`_xla_gc_callback`, say) raises where Python cannot propagate it and prints "Exception ignored"
+with a traceback: while a signal is recorded, `install`'s hook for unraisable exceptions drops
+that report for the interrupt itself (it is raised again at the next `check` or `call`) and passes
+every other one on.
 """
 
 from __future__ import annotations
 
 import signal
+import sys
 import threading
 
 import jax
@@ -54,10 +59,19 @@ def install():
         previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     except ValueError:  # not the main thread
         return lambda: None
+    previous_hook = sys.unraisablehook
+
+    def unraisable(info):
+        if _pending and isinstance(info.exc_value, (KeyboardInterrupt, Terminated)):
+            return  # our own interrupt, recorded: raised again at the next check or call
+        previous_hook(info)
+
+    sys.unraisablehook = unraisable
 
     def restore():
         for s, handler in previous.items():
             signal.signal(s, handler)
+        sys.unraisablehook = previous_hook
 
     return restore
 

@@ -124,6 +124,44 @@ def test_swallowed_interrupt_raised_again():
     assert _interrupts.install()() is None and _interrupts.pending() is None  # a new command starts clean
 
 
+_IN_A_FINALISER = """
+import os, signal, sys, time
+from shimmy_jax import _interrupts
+
+restore = _interrupts.install()
+
+class Finalised:
+    def __del__(self):  # where Python cannot propagate an exception (as in JAX's gc callback)
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.5)
+
+Finalised()
+try:
+    _interrupts.check()
+except KeyboardInterrupt:
+    print("raised again")
+restore()
+
+class Failing:
+    def __del__(self):
+        raise RuntimeError("a finaliser's own error")
+
+Failing()
+"""
+
+
+def test_interrupt_inside_a_finaliser_prints_no_traceback():
+    """SIGINT inside a finaliser: no "Exception ignored" traceback for it, and the next check raises it;
+    other unraisable exceptions are still reported."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    done = subprocess.run([sys.executable, "-c", _IN_A_FINALISER], env=env, capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "raised again"
+    assert "KeyboardInterrupt" not in done.stderr
+    assert "a finaliser's own error" in done.stderr  # the previous hook reports everything else
+
+
 _LONG_COMMANDS = {
     "sweep-lockstep": ["sweep", "--v-min", "1", "--v-max", "80", "--n-v", "400", "--t-final", "40",
                        "--strategy", "lockstep", "--no-progress", "--out", "{out}"],

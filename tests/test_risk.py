@@ -400,6 +400,7 @@ np.savez(sys.argv[1], **out)
 """
 
 
+@pytest.mark.slow
 def test_risk_on_several_devices_equals_one_device(tmp_path):
     """On 3 of 4 CPU devices (a subprocess: the device count is set before JAX starts) the counts and the
     drivers are those of one device; chunks stored on 3 devices are reused on 2; the amplitude measure
