@@ -2,8 +2,8 @@
 
 With it on (XLA's default), XLA:CPU can hang for ever inside one call, with every thread
 idle: measured on this project's damper-tuning objective (a vmap over 60 speeds and 5 loads
-of the gradient of `eigvals` of a `jacfwd`), where 14 of 14 processes deadlocked within
-20 calls of the same compiled function; off, 5 processes ran 1500 calls without one.
+of the gradient of `eigvals` of a `jacfwd`), where 14 of 14 processes deadlocked (those
+timed, within 20 calls of the same compiled function); off, 3 processes ran 500 calls each without one.
 The flag only changes the order in which independent operations are scheduled; results
 are unchanged.
 

@@ -2,7 +2,7 @@
 keeps the damper-tuning objective from deadlocking.
 
 The deadlock case: 200 calls of the tuning objective over 60 speeds and 5 loads. With the
-scheduler on, 14 of 14 processes hung (every thread idle) within 20 calls; off, none did.
+scheduler on, 14 of 14 processes hung (every thread idle), those timed within 20 calls; off, none did.
 """
 
 import os
