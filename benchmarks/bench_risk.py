@@ -9,7 +9,8 @@ compilation cache is not used) and calls `risk` REPEATS times: the first call's 
 compilation, the best of the others is the run time. Peak resident memory from `getrusage`, for
 10^4 and 10^5 samples, shows that memory does not grow with N. The eigenvalue route is timed on
 1024 samples x 100 speeds (batched `jnp.linalg.eigvals`) for comparison. Every size runs on one CPU
-device and then sharded over one CPU device per core (`jax_num_cpu_devices`), side by side.
+device and then shared among one CPU device per core (`jax_num_cpu_devices`; one call per device
+on its share of each chunk), side by side.
 
 Run: python benchmarks/bench_risk.py [N ...]   (default: 10000 100000)
 """

@@ -171,8 +171,8 @@ def _direct_core(model, params, speeds):
 def map_devices(fn, params, *args, devices=None):
     """`fn(piece, *args)` on each device's equal share of a flat batch of sets; outputs joined on the host.
 
-    Each device gets its own contiguous share of the set axis (the batch size must divide by the
-    number of devices: `unstable_grid` pads to a whole number of sets per device) and its own call,
+    Each device gets its own contiguous share of the set axis (the batch padded with copies of its
+    first set to a whole number of sets per device, the padding cut from the outputs) and its own call,
     dispatched before any result is read, so the devices work at the same time. No computation
     spans two devices: a program partitioned over several CPU devices (a `NamedSharding` of the
     set axis) was seen to hang XLA:CPU for ever with every thread idle, on 2 devices of 2 cores.
@@ -193,14 +193,13 @@ def map_devices(fn, params, *args, devices=None):
             params, args = jax.device_put((params, args), devices[0])
         return jax.tree_util.tree_map(np.asarray, fn(params, *args))
     n = int(np.shape(getattr(params, params.keys()[0]))[0])
-    share = n // len(devices)
-    if share * len(devices) != n:
-        raise ValueError(f"{n} sets do not divide among {len(devices)} devices")
+    share = -(-n // len(devices))
+    sel = np.concatenate([np.arange(n), np.zeros(share * len(devices) - n, np.int64)])
     outs = []
     for i, d in enumerate(devices):
-        piece = jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[i * share:(i + 1) * share], params)
+        piece = jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[sel[i * share:(i + 1) * share]], params)
         outs.append(fn(*jax.device_put((piece, *args), d)))
-    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *outs)
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs)
 
 
 def _bucket(n: int, smallest: int) -> int:
@@ -210,9 +209,8 @@ def _bucket(n: int, smallest: int) -> int:
 def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.ndarray]:
     """Whether each set's straight run is unstable at each speed (max Re lambda > 0), without eigenvalues.
 
-    The batch is padded to a power of two of sets (at least 64; then to a multiple of the device count)
-    and the grid to a multiple of 16 speeds (repeating the last), so that runs of similar sizes share
-    one compiled program.
+    The batch is padded to a power of two of sets (at least 64) and the grid to a multiple of 16 speeds
+    (repeating the last), so that runs of similar sizes share one compiled program.
 
     Args:
         model: the gear model.
@@ -228,8 +226,7 @@ def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.n
     """
     speeds = np.asarray(speeds, np.float64)
     n_sets = int(np.shape(getattr(params, params.keys()[0]))[0])
-    n_dev = 1 if devices is None else max(1, len(list(devices)))
-    n_pad = -(-_bucket(n_sets, 64) // n_dev) * n_dev
+    n_pad = _bucket(n_sets, 64)
     sel = np.concatenate([np.arange(n_sets), np.zeros(n_pad - n_sets, np.int64)])
     padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params)
     n_v = speeds.size

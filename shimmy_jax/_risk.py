@@ -265,11 +265,7 @@ def _abscissa_at(model, params, v, devices=None):
     """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s; shared among `devices`."""
     from ._hurwitz import map_devices
 
-    n = int(np.shape(getattr(params, params.keys()[0]))[0])
-    n_dev = 1 if devices is None else max(1, len(devices))
-    sel = np.concatenate([np.arange(n), np.zeros(-(-n // n_dev) * n_dev - n, np.int64)])
-    padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params)
-    return map_devices(lambda p, vv: _abscissa_batch(model, p, vv), padded, np.float64(v), devices=devices)[:n]
+    return map_devices(lambda p, vv: _abscissa_batch(model, p, vv), params, np.float64(v), devices=devices)
 
 
 def _chunk_stability(model, params, speeds, v_star, devices=None):
@@ -358,9 +354,8 @@ def risk(
         progress: a progress bar over chunks on stderr.
         devices: JAX devices to share each chunk's samples among, one call per device (default:
             all of `jax.devices()`; on CPU, JAX has one device unless `jax_num_cpu_devices` is set
-            before it starts). Every
-            sample is computed on its own: the counts do not depend on the devices, and chunks
-            stored on one number of devices are reused on another.
+            before it starts). Every sample is computed on its own: the counts do not depend on
+            the devices, and chunks stored on one number of devices are reused on another.
 
     Returns:
         `RiskResult`.
