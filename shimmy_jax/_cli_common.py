@@ -18,7 +18,7 @@ from ._errors import ArgumentError, ParameterError
 
 __all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax",
            "load_model_and_params", "prepare_out", "atomic_path", "write_text", "dumps_json", "write_json",
-           "finite_or_none", "check_memory", "translate_errors"]
+           "finite_or_none", "check_memory", "translate_errors", "one_cpu_device"]
 
 
 # ----- shared options ----------------------------------------------------------------------
@@ -111,6 +111,18 @@ def sweep_devices(args):
     if n > len(devices):
         raise ArgumentError("--devices", n, f"at most {len(devices)} ({jax.default_backend()} devices here)")
     return devices[:n]
+
+
+def one_cpu_device(args):
+    """`--devices`, or by default one device on CPU and every device elsewhere, for commands whose chunks
+    XLA already spreads over every core of one CPU device (risk: 10^5 samples x 100 speeds took 12.1 s on
+    one CPU device and 12.8 s shared among two, docs/performance.md; rollouts)."""
+    import jax
+
+    devices = sweep_devices(args)
+    if devices is None and jax.default_backend() == "cpu":
+        devices = jax.devices()[:1]
+    return devices
 
 
 def load_model_and_params(args):

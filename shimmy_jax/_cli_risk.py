@@ -14,8 +14,8 @@ from ._cli_common import (
     atomic_path,
     dumps_json,
     load_model_and_params,
+    one_cpu_device,
     prepare_out,
-    sweep_devices,
     write_json,
     write_text,
 )
@@ -131,18 +131,6 @@ def _sweep_options(args) -> dict | None:
     return opts
 
 
-def _risk_devices(args):
-    """`--devices`, or by default one device on CPU (XLA spreads one device's chunk over every core: 10^5
-    samples x 100 speeds took 12.1 s on one CPU device and 12.8 s shared among two, docs/performance.md)
-    and every device elsewhere."""
-    import jax
-
-    devices = sweep_devices(args)
-    if devices is None and jax.default_backend() == "cpu":
-        devices = jax.devices()[:1]
-    return devices
-
-
 def _cmd_risk(args) -> int:
     from ._plot_risk import plot_risk
     from ._plotting import save_figure
@@ -173,7 +161,7 @@ def _cmd_risk(args) -> int:
         result = risk(model, params, dists, speeds, samples=args.samples, seed=args.seed, measure=args.measure,
                       limit=limit, load_rule=args.load_rule, sweep_options=sweep_options, chunk_size=args.chunk_size,
                       target_ci=target, max_samples=args.max_samples, out_dir=out / CHUNK_DIR, overwrite=args.force,
-                      progress=not args.no_progress, devices=_risk_devices(args))
+                      progress=not args.no_progress, devices=one_cpu_device(args))
     except ArgumentError as exc:
         if exc.key == "out_dir":
             locked = "lock" in (exc.reason or "")

@@ -5,11 +5,13 @@ from __future__ import annotations
 import sys
 
 from ._cli_common import (
+    add_devices_option,
     add_model_options,
     add_out_options,
     atomic_path,
     dumps_json,
     load_model_and_params,
+    one_cpu_device,
     prepare_out,
     write_json,
     write_text,
@@ -20,12 +22,16 @@ from ._params import parse_number
 __all__ = ["register", "add_profile_options", "profile_from_args", "FLAGS"]
 
 FILES = ["rollout.csv", "rollout.png", "rollout.json", "params.toml"]
+CHUNK_DIR = "chunks"
+KEEP_ALL_UP_TO = 64
+"""The command line keeps every run's history up to this many runs, and one per deceleration above it."""
 
 FLAGS = {"v0": "--v0-kmh", "v_end": "--v-end-kmh", "decel": "--decel", "accel": "--accel",
          "t_final": "--t-final", "dt_save": "--dt-save", "psi0": "--psi0", "threshold": "--threshold",
          "rtol": "--rtol", "atol": "--atol", "max_steps": "--max-steps", "realisations": "--realisations",
          "seed": "--seed", "speed profile": "--speed-profile", "profile": "--speed-profile",
-         "times": "--speed-profile", "speeds": "--speed-profile", "runway": "--profile"}
+         "times": "--speed-profile", "speeds": "--speed-profile", "runway": "--profile", "keep": "--keep",
+         "chunk_size": "--chunk-size", "devices": "--devices"}
 KMH = {"v0", "v_end"}
 
 
@@ -147,7 +153,17 @@ def register(sub) -> None:
     add_out_options(p, "results/rollout")
     p.add_argument("--json", action="store_true",
                    help="print {runs, band_mps} as one JSON object (nothing else on stdout)")
-    p.add_argument("--no-progress", action="store_true", help="no progress messages on stderr")
+    b = p.add_argument_group("batch")
+    b.add_argument("--keep", default=None, choices=("all", "first", "none"),
+                   help="the runs whose time histories go to rollout.csv and the figure: all, first (the first "
+                        f"realisation of each deceleration) or none (default: all up to {KEEP_ALL_UP_TO} runs, else "
+                        "first); the measures of every run are always kept")
+    b.add_argument("--chunk-size", type=int, default=None,
+                   help="runs solved together (default: up to 64, fewer for long histories); finished chunks are "
+                        f"kept in DIR/{CHUNK_DIR}, so an interrupted run resumes when run again")
+    add_devices_option(b, "devices to share each chunk's runs among: on CPU, N CPU devices (default: 1, since one "
+                          "device already uses every core); on a GPU machine, the first N GPUs (default: all)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.set_defaults(func=_cmd_rollout)
 
 
@@ -161,14 +177,27 @@ def _cmd_rollout(args) -> int:
     model, params = load_model_and_params(args)
     profile = profile_from_args(args)
     kw = rollout_kwargs(args, model)
+    n_runs = profile.n_profiles * kw["realisations"]
+    keep = args.keep or ("all" if n_runs <= KEEP_ALL_UP_TO else "first")
+    if args.chunk_size is not None and args.chunk_size < 1:
+        raise ArgumentError("--chunk-size", args.chunk_size, "an integer >= 1 (runs solved together)")
+    devices = one_cpu_device(args)
     with translate():
-        checked = check_rollout_args(params, profile, **kw)  # every option, before any file or solve
+        checked = check_rollout_args(params, profile, keep=keep, chunk_size=args.chunk_size, **kw)  # before any file
     out = prepare_out(args.out, FILES, args.force)
     if not args.no_progress:
-        print(f"shimmy-jax rollout: {profile.n_profiles * checked['realisations']} run(s) of "
-              f"{checked['t_final']:.4g} s ...", file=sys.stderr, flush=True)
-    with translate():
-        result = rollout(params, profile, **kw)
+        print(f"shimmy-jax rollout: {n_runs} run(s) of {checked['t_final']:.4g} s in chunks of "
+              f"{min(checked['chunk_size'], n_runs)} ...", file=sys.stderr, flush=True)
+    try:
+        with translate():
+            result = rollout(params, profile, keep=keep, chunk_size=args.chunk_size, out_dir=out / CHUNK_DIR,
+                             overwrite=args.force, progress=not args.no_progress, devices=devices, **kw)
+    except ArgumentError as exc:
+        if exc.key == "out_dir":
+            locked = "lock" in (exc.reason or "")
+            raise ArgumentError("--out", args.out, exc.accepted + ("" if locked else "; or add --force to start over"),
+                                exc.reason) from None
+        raise
     # The whole band (its Hopf edges), not only the part the run passes through.
     band = frozen_band(model, params, 0.5, min(model.max_speed, max(90.0, 1.2 * float(np.nanmax(result.speed_mps)))))
     with atomic_path(out / "rollout.csv") as tmp:
@@ -182,7 +211,10 @@ def _cmd_rollout(args) -> int:
         runs_full.append(dict(run, realisation=idx[1], above_threshold_at_end=bool(result.above_at_end[idx]),
                               t_end_s=float(result.t_end_s[idx]), steps=int(result.num_steps[idx])))
     write_json(out / "rollout.json", {"runs": runs_full, "band_mps": band, "settings": result.settings,
-                                      "timing": {"compile_s": result.compile_s, "run_s": result.run_s}})
+                                      "kept_histories": [list(k) for k in result.kept],
+                                      "timing": {"compile_s": result.compile_s, "run_s": result.run_s,
+                                                 "chunks_computed": result.chunks_computed,
+                                                 "chunks_reused": result.chunks_reused}})
     if args.json:
         sys.stdout.write(dumps_json(data) + "\n")
     else:

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
+from . import _interrupts
 from ._errors import ArgumentError
 from ._params import Parameters, check_arg
 from ._runway import FlatRunway
@@ -337,8 +338,8 @@ def _solve_cycle(model, params, V, y_g, T_g, rtol, atol, tol, max_iter, max_step
     y_ref = y_g if y_ref is None else y_ref
     f_ref = model.rhs(0.0, y_ref, params, V, FlatRunway())
     z0 = jnp.concatenate([y_g, jnp.asarray([T_g])])
-    z, ok, iters, res = _newton(model, params, jnp.asarray(V), z0, y_ref, f_ref, jnp.asarray(rtol),
-                                jnp.asarray(atol), max_steps, tol, max_iter)
+    z, ok, iters, res = _interrupts.call(_newton, model, params, jnp.asarray(V), z0, y_ref, f_ref,
+                                         jnp.asarray(rtol), jnp.asarray(atol), max_steps, tol, max_iter)
     return _make_cycle(model, params, V, z, bool(ok), int(iters), float(res), rtol, atol, max_steps)
 
 
@@ -347,10 +348,10 @@ def _make_cycle(model, params, V, z, ok, iters, res, rtol, atol, max_steps, mono
     y0, T = z[:n], z[n]
     tol_args = (jnp.asarray(rtol), jnp.asarray(atol), max_steps)
     if monodromy is None:
-        mult, amps = _cycle_info(model, params, jnp.asarray(V), y0, T, *tol_args)
+        mult, amps = _interrupts.call(_cycle_info, model, params, jnp.asarray(V), y0, T, *tol_args)
     else:
         mult = np.linalg.eigvals(np.asarray(monodromy))
-        amps = _amplitudes_jit(model, params, jnp.asarray(V), y0, T, *tol_args)
+        amps = _interrupts.call(_amplitudes_jit, model, params, jnp.asarray(V), y0, T, *tol_args)
     mult = np.asarray(mult)
     mult = mult[np.argsort(-np.abs(mult))]
     amps = np.asarray(amps)
@@ -491,15 +492,15 @@ def continue_cycles(
         y_ref = w0[:n]
         f_ref = model.rhs(0.0, y_ref, params, V0, FlatRunway())
         t_prev = jnp.zeros(n + 2).at[n + 1].set(direction)
-        t, _ = _tangent(model, params, Vj, parameter, w, scale, t_prev, y_ref, f_ref, *args_t)
+        t, _ = _interrupts.call(_tangent, model, params, Vj, parameter, w, scale, t_prev, y_ref, f_ref, *args_t)
         step = ds
         sign0 = np.sign(float(w0[eq_angle] - model.equilibrium(p0, V0)[eq_angle]))
         reason = "reached the point limit"
         half_budget = budget // 2
         while len(points) < half_budget:
             w_pred = w + step * t * scale
-            w_new, ok, iters, res = _correct(model, params, Vj, parameter, w_pred, t, scale, y_ref, f_ref,
-                                             *args_t, tol, 12)
+            w_new, ok, iters, res = _interrupts.call(_correct, model, params, Vj, parameter, w_pred, t, scale,
+                                                     y_ref, f_ref, *args_t, tol, 12)
             ok = bool(ok) and bool(np.isfinite(float(res)))
             if not ok:
                 step /= 2
@@ -516,8 +517,8 @@ def continue_cycles(
             if np.sign(float(w_new[eq_angle]) - eq[eq_angle]) != sign0:
                 reason = "passed through the equilibrium (Hopf point)"
                 break
-            t_new, monodromy = _tangent(model, params, Vj, parameter, w_new, scale, t, w_new[:n],
-                                        model.rhs(0.0, w_new[:n], pv, vv, FlatRunway()), *args_t)
+            t_new, monodromy = _interrupts.call(_tangent, model, params, Vj, parameter, w_new, scale, t, w_new[:n],
+                                                model.rhs(0.0, w_new[:n], pv, vv, FlatRunway()), *args_t)
             cyc = _make_cycle(model, pv, vv, w_new[: n + 1], True, int(iters), float(res), rtol, atol, max_steps,
                               monodromy=monodromy)
             cyc = cyc._replace(speed_mps=float(vv))

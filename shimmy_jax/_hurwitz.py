@@ -180,7 +180,8 @@ def map_devices(fn, params, *args, devices=None):
     Args:
         fn: a jitted function of (params piece, *args) returning arrays (or a tuple of arrays) whose
             first axis is the set axis.
-        params: a flat batch of parameter sets (host or device arrays, every field of shape (N,)).
+        params: a flat batch of parameter sets (host or device arrays, every field of shape (N,)), or
+            any pytree of arrays with the same leading axis N (a rollout's lane indices).
         *args: further arguments, the same on every device (arrays are copied to each device).
         devices: JAX devices; None or one device runs a single call (on the default device for None).
 
@@ -192,7 +193,7 @@ def map_devices(fn, params, *args, devices=None):
         if devices:
             params, args = jax.device_put((params, args), devices[0])
         return jax.tree_util.tree_map(np.asarray, fn(params, *args))
-    n = int(np.shape(getattr(params, params.keys()[0]))[0])
+    n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
     share = -(-n // len(devices))
     sel = np.concatenate([np.arange(n), np.zeros(share * len(devices) - n, np.int64)])
     outs = []

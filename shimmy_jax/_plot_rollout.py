@@ -11,11 +11,11 @@ import numpy as np  # noqa: E402
 __all__ = ["plot_rollout"]
 
 MAX_LINES = 12
-"""At most this many runs are drawn (the first ones); the CSV holds every run."""
+"""At most this many runs are drawn (the first kept ones); the CSV holds every kept run."""
 
 
 def plot_rollout(result, band_mps=(), title: str | None = None):
-    """psi(t) of every run (up to `MAX_LINES`), V(t) of every profile on the right axis, and the band.
+    """psi(t) of every kept run (up to `MAX_LINES`), V(t) of every profile on the right axis, and the band.
 
     Args:
         result: a `RolloutResult`.
@@ -30,15 +30,15 @@ def plot_rollout(result, band_mps=(), title: str | None = None):
     P, R, S = result.status.shape
     psi = result.angle
     n = 0
-    for i in range(P):
+    labelled = set()
+    for (i, _, _), line in zip(result.kept, psi):
+        if n >= MAX_LINES:
+            break
         label = "tabulated" if not np.isfinite(result.decel_mps2[i]) else f"{result.decel_mps2[i]:g} m/s$^2$"
-        for r in range(R):
-            for s in range(S):
-                if n >= MAX_LINES:
-                    break
-                ax.plot(result.ts, psi[i, r, s], lw=0.5, color=f"C{i % 10}", alpha=0.8,
-                        label=label if (r == 0 and s == 0) else None)
-                n += 1
+        ax.plot(result.ts, line, lw=0.5, color=f"C{i % 10}", alpha=0.8, label=None if i in labelled else label)
+        labelled.add(i)
+        n += 1
+    for i in range(P):
         sp.plot(result.ts, result.speed_mps[i] * 3.6, lw=1.4, ls="--", color=f"C{i % 10}")
     for k, (lo, hi) in enumerate(band_mps):
         sp.axhspan(lo * 3.6, hi * 3.6, color="0.5", alpha=0.15, lw=0,
@@ -57,7 +57,7 @@ def plot_rollout(result, band_mps=(), title: str | None = None):
     if h1 or h2:
         ax.legend(h1 + h2, l1 + l2, loc="upper right", fontsize=8)
     if title is None:
-        drawn = f" (first {MAX_LINES} drawn)" if n < P * R * S else ""
+        drawn = f" ({n} drawn)" if n < P * R * S else ""
         title = f"{result.model}: rollout, {P * R * S} run(s){drawn}"
     ax.set_title(title)
     return fig

@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import hashlib
 import math
 import time
+import warnings
 from pathlib import Path
 
 import diffrax
@@ -26,9 +28,12 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from tqdm.auto import tqdm
 
 from . import _interrupts
-from ._errors import ArgumentError
+from . import _sweep as _store
+from ._errors import ArgumentError, SweepInterrupted, Terminated
+from ._hurwitz import map_devices
 from ._jit import compiled_for
 from ._metrics import steady_amplitude
 from ._params import Parameters, check_arg
@@ -54,6 +59,12 @@ DEFAULT_THRESHOLD = 0.01
 DEFAULT_DT_SAVE = 1e-3
 """Default spacing of the saved time history, s (about 30 samples per period at the 30 Hz shimmy of the
 calibrated gear; the peak is refined by a parabolic vertex, see `steady_amplitude`)."""
+
+DEFAULT_CHUNK = 64
+"""Runs solved together (one chunk) at most, unless memory asks for fewer (`CHUNK_BYTES`)."""
+
+CHUNK_BYTES = 2**30
+"""Working memory of one chunk's solves, bytes, that sets the default chunk size of long runs."""
 
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-9
@@ -117,27 +128,21 @@ def peak_amplitude(samples, equilibrium=0.0):
 
 
 @eqx.filter_jit
-def _batch(model, params, profile, runways, y0s, ts, rtol, atol, max_steps):
-    """Every (profile, realisation, parameter set) lane in one vmap of `rollout_core`.
+def _lanes_solve(lanes, model, params, profile, runways, y0s, ts, rtol, atol, max_steps):
+    """The runs of `lanes` (shape (m, 3): profile, realisation, parameter-set index) in one vmap of `rollout_core`.
 
-    `profile`, `runways` and `params` carry leading axes P, R and S (a runway without arrays,
-    such as the flat one, has no axis and R = 1); `y0s` has shape (P, S, n_states). Returns arrays
-    with leading axes (P, R, S).
+    `profile`, `runways` and `params` carry leading axes P, R and S (a runway without arrays, such as
+    the flat one, has no axis); `y0s` has shape (P, S, n_states). Returns arrays with leading axis m.
     """
-    P = y0s.shape[0]
-    S = y0s.shape[1]
-    rw_leaves = jax.tree_util.tree_leaves(runways)
-    R = rw_leaves[0].shape[0] if rw_leaves else 1
-    ip, ir, is_ = (a.ravel() for a in jnp.meshgrid(jnp.arange(P), jnp.arange(R), jnp.arange(S), indexing="ij"))
 
-    def lane(i, r, k):
+    def lane(idx):
+        i, r, k = idx[0], idx[1], idx[2]
         pr = jax.tree_util.tree_map(lambda a: a[i], profile)
         rw = jax.tree_util.tree_map(lambda a: a[r], runways)
         p = jax.tree_util.tree_map(lambda a: a[k], params)
         return rollout_core(model, p, pr, rw, y0s[i, k], ts, rtol=rtol, atol=atol, max_steps=max_steps)
 
-    out = jax.vmap(lane)(ip, ir, is_)
-    return jax.tree_util.tree_map(lambda a: a.reshape((P, R, S) + a.shape[1:]), out)
+    return jax.vmap(lane)(lanes)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -151,7 +156,9 @@ class RolloutResult:
         ts: save times, s, shape (n_save,).
         speed_mps: V(t) of each profile on `ts`, m/s, shape (P, n_save).
         distance_m: x(t) of each profile on `ts`, m, shape (P, n_save).
-        ys: states, shape (P, R, S, n_save, n_states); NaN past a failure.
+        ys: states of the kept runs (`kept`), shape (K, n_save, n_states); NaN past a failure.
+        kept: the (profile, realisation, parameter set) index of each kept run, in the order of `ys`
+            (profile-major, as `runs`).
         state_names, state_units: names and units of the states.
         decel_mps2: deceleration of each profile, m/s^2 (> 0 slows down, < 0 accelerates; NaN for a
             tabulated profile), shape (P,).
@@ -168,7 +175,9 @@ class RolloutResult:
         t_end_s: time at which each solve stopped, s.
         num_steps: solver steps per run.
         settings: the run's settings (tolerances, grid, runway, seed, ...).
-        compile_s, run_s: wall times of compilation (0 when reused) and of the solves, s.
+        compile_s, run_s: wall times of compilation (0 when reused; NaN on several devices, where each
+            device compiles on its first chunk) and of the solves, s.
+        chunks_computed, chunks_reused: chunks solved by this call and read back from `out_dir`.
     """
 
     model: str
@@ -176,6 +185,7 @@ class RolloutResult:
     speed_mps: np.ndarray
     distance_m: np.ndarray
     ys: np.ndarray
+    kept: tuple
     state_names: tuple
     state_units: tuple
     decel_mps2: np.ndarray
@@ -193,11 +203,30 @@ class RolloutResult:
     settings: dict
     compile_s: float = float("nan")
     run_s: float = float("nan")
+    chunks_computed: int = 0
+    chunks_reused: int = 0
 
     @property
     def angle(self) -> np.ndarray:
-        """psi (the model's shimmy angle) of every run, rad, shape (P, R, S, n_save)."""
+        """psi (the model's shimmy angle) of every kept run, rad, shape (K, n_save), in the order of `kept`."""
         return self.ys[..., self.state_names.index(self.settings["angle"])]
+
+    def history(self, p: int = 0, r: int = 0, s: int = 0) -> np.ndarray:
+        """The states of run (profile p, realisation r, parameter set s), shape (n_save, n_states).
+
+        Raises:
+            ArgumentError: when that run's history was not kept (`rollout(keep=...)`).
+        """
+        index = (int(p), int(r), int(s))
+        if index not in self.kept:
+            raise ArgumentError("keep", self.settings.get("keep"), f"a keep that includes the run {index}",
+                                f"the histories kept are those of {list(self.kept)[:8]}"
+                                f"{' ...' if len(self.kept) > 8 else ''}")
+        return self.ys[self.kept.index(index)]
+
+    def angle_history(self, p: int = 0, r: int = 0, s: int = 0) -> np.ndarray:
+        """psi of run (p, r, s), rad, shape (n_save,) (`history`)."""
+        return self.history(p, r, s)[:, self.state_names.index(self.settings["angle"])]
 
     @property
     def ok(self) -> bool:
@@ -222,17 +251,16 @@ class RolloutResult:
         return out
 
     def to_csv(self, path: str | Path) -> Path:
-        """The time history: t, then V and x of each profile, then psi of each run (p, r, s) as columns."""
+        """The time history: t, then V and x of each profile, then psi of each kept run (p, r, s) as columns."""
         path = Path(path)
-        P, R, S = self.status.shape
+        P = self.status.shape[0]
         psi = self.angle
         with path.open("w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             head = ["t [s]"] + [f"V[{i}] [m/s]" for i in range(P)] + [f"x[{i}] [m]" for i in range(P)]
-            head += [f"psi[{i},{r},{s}] [rad]" for i in range(P) for r in range(R) for s in range(S)]
+            head += [f"psi[{i},{r},{s}] [rad]" for i, r, s in self.kept]
             w.writerow(head)
-            cols = [self.ts] + list(self.speed_mps) + list(self.distance_m) + \
-                [psi[i, r, s] for i in range(P) for r in range(R) for s in range(S)]
+            cols = [self.ts] + list(self.speed_mps) + list(self.distance_m) + list(psi)
             for row in np.column_stack(cols):
                 w.writerow([repr(float(v)) for v in row])
         return path
@@ -293,7 +321,7 @@ def _check_profile_speeds(model: GearModel, profile: SpeedProfile, t_final: floa
 
 def check_rollout_args(params=None, profile=None, *, model=None, runway=None, realisations=None, seed=0,
                        t_final=None, dt_save=None, psi0=DEFAULT_PSI0, threshold=DEFAULT_THRESHOLD,
-                       rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL, max_steps=None) -> dict:
+                       rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL, max_steps=None, keep="all", chunk_size=None) -> dict:
     """Every eager check of `rollout` (same arguments), without solving; returns the checked values."""
     model = NLG5() if model is None else model
     params = model.Params.defaults() if params is None else params
@@ -349,13 +377,22 @@ def check_rollout_args(params=None, profile=None, *, model=None, runway=None, re
     if dt > t_final:
         raise ArgumentError("dt_save", dt, f"a step <= t_final = {t_final:g} s")
     n_save = int(round(t_final / dt)) + 1
-    n_lanes = profile.n_profiles * realisations * (int(np.prod(params.batch_shape)) if params.batch_shape else 1)
-    need = 8.0 * n_save * n_lanes * (model.n_states + 2) * 3
+    shape = (profile.n_profiles, int(realisations), int(np.prod(params.batch_shape)) if params.batch_shape else 1)
+    n_lanes = math.prod(shape)
+    kept = _kept_lanes(keep, shape)
     from ._cli_common import memory_limit_bytes
 
+    per_lane = 8.0 * n_save * (model.n_states + 2) * 3  # a solving lane: its saved states and the solver's copies
+    if chunk_size is None:
+        chunk_size = int(max(1, min(DEFAULT_CHUNK, n_lanes, CHUNK_BYTES // per_lane)))
+    if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
+        raise ArgumentError("chunk_size", chunk_size, "an integer >= 1 (runs solved together)")
+    chunk_size = int(chunk_size)
+    need = per_lane * min(chunk_size, n_lanes) + 8.0 * n_save * model.n_states * len(kept)
     if need > memory_limit_bytes():
         raise ArgumentError("dt_save", dt, f"a save grid needing at most {memory_limit_bytes() / 2**30:.3g} GiB",
-                            f"estimated {need / 2**30:.3g} GiB for {n_lanes} runs x {n_save} samples")
+                            f"estimated {need / 2**30:.3g} GiB for chunks of {min(chunk_size, n_lanes)} runs and "
+                            f"{len(kept)} kept histories x {n_save} samples (keep fewer histories: keep)")
     psi0 = float(check_arg("psi0", psi0, "real", "rad"))
     threshold = float(check_arg("threshold", threshold, "positive", "rad"))
     if max_steps is None:
@@ -364,7 +401,36 @@ def check_rollout_args(params=None, profile=None, *, model=None, runway=None, re
         raise ArgumentError("max_steps", max_steps, f"an integer from 1 to {MAX_STEPS_ESTIMATE:.0e}")
     return dict(model=model, params=params, profile=profile, runway=runway, realisations=int(realisations),
                 seed=int(seed), t_final=t_final, ts=np.linspace(0.0, t_final, n_save), psi0=psi0,
-                threshold=threshold, rtol=float(rtol), atol=float(atol), max_steps=int(max_steps))
+                threshold=threshold, rtol=float(rtol), atol=float(atol), max_steps=int(max_steps), shape=shape,
+                kept=kept, chunk_size=chunk_size)
+
+
+def _kept_lanes(keep, shape: tuple[int, int, int]) -> list[int]:
+    """The flat (profile-major) indices of the runs whose histories `keep` names, sorted, checked."""
+    P, R, S = shape
+    if isinstance(keep, str):
+        if keep == "all":
+            return list(range(P * R * S))
+        if keep == "first":
+            return [p * R * S for p in range(P)]
+        if keep == "none":
+            return []
+        raise ArgumentError("keep", keep, "'all', 'first' (run (p, 0, 0) of each profile), 'none', or a list of "
+                            "(profile, realisation, parameter set) index triples")
+    if keep is None:
+        return []
+    accepted = f"(p, r, s) index triples with 0 <= p < {P}, 0 <= r < {R}, 0 <= s < {S}"
+    try:
+        items = [tuple(item) for item in keep]
+    except TypeError:
+        raise ArgumentError("keep", keep, accepted) from None
+    out = set()
+    for index in items:
+        if len(index) != 3 or not all(isinstance(j, (int, np.integer)) and not isinstance(j, bool) for j in index) \
+                or not all(0 <= j < n for j, n in zip(index, shape)):
+            raise ArgumentError("keep", index, accepted)
+        out.add((int(index[0]) * R + int(index[1])) * S + int(index[2]))
+    return sorted(out)
 
 
 @eqx.filter_jit
@@ -417,13 +483,21 @@ def _batched_profile(profile):
 def rollout(params: Parameters | None = None, profile: SpeedProfile | None = None, *, model: GearModel | None = None,
             runway=None, realisations: int | None = None, seed: int = 0, t_final: float | None = None,
             dt_save: float | None = None, psi0: float = DEFAULT_PSI0, threshold: float = DEFAULT_THRESHOLD,
-            rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int | None = None) -> RolloutResult:
+            rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int | None = None, keep="all",
+            chunk_size: int | None = None, out_dir: str | Path | None = None, overwrite: bool = False,
+            progress: bool = False, devices=None) -> RolloutResult:
     """Runs the gear along a speed profile: a landing rollout, a take-off run or a tabulated V(t).
 
-    Every (profile, realisation, parameter set) is one lane of a vmapped Diffrax Dopri5 solve
+    Every (profile, realisation, parameter set) is one run, a lane of a vmapped Diffrax Dopri5 solve
     with a PID step-size controller. The run starts at the straight-running equilibrium at V(0) with
     psi displaced by `psi0`. Shimmy is measured on |psi - psi_eq|, psi_eq the straight-running
     angle (0 for every shipped model).
+
+    The runs are solved in chunks of `chunk_size` (profile-major order, as `RolloutResult.runs`). Of
+    each chunk only the measures of every run (peak, onset, decay, status) and the histories of the
+    runs named by `keep` are kept, so memory grows with the runs kept, not with the runs solved. With
+    `out_dir` each finished chunk is saved (the chunk store of `sweep`, with its lock and digests):
+    an interrupted call resumes from them.
 
     Args:
         params: one parameter set or a 1-D batch (default: the model's defaults).
@@ -443,57 +517,214 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
         threshold: shimmy threshold on |psi - psi_eq|, rad (default 0.01).
         rtol, atol: tolerances of the PID controller (default 1e-6, 1e-9).
         max_steps: step limit per run (default: about 20000 per simulated second at rtol 1e-8).
+        keep: the runs whose full histories are returned: "all" (default), "first" (run (p, 0, 0) of each
+            profile), "none", or a list of (profile, realisation, parameter set) index triples.
+        chunk_size: runs solved together (default: up to 64, fewer where a chunk's histories would pass
+            1 GiB). The results do not depend on it.
+        out_dir: chunk store: finished chunks are kept there and reused by a call with the same
+            settings (an interrupted one resumes). None keeps nothing on disk.
+        overwrite: start over in `out_dir` (its chunks are deleted once this call holds its lock).
+        progress: a progress bar over chunks on stderr.
+        devices: JAX devices to share each chunk's runs among, one call per device (default: the
+            default device). On CPU one device already uses every core.
 
     Returns:
         `RolloutResult`; failed lanes carry their status (never raised).
 
     Raises:
         ArgumentError: for bad input, before anything is solved.
+        SweepInterrupted: on SIGINT; the finished chunks are kept in `out_dir`.
     """
     a = check_rollout_args(params, profile, model=model, runway=runway, realisations=realisations, seed=seed,
                            t_final=t_final, dt_save=dt_save, psi0=psi0, threshold=threshold, rtol=rtol,
-                           atol=atol, max_steps=max_steps)
+                           atol=atol, max_steps=max_steps, keep=keep, chunk_size=chunk_size)
     model, params, profile, runway = a["model"], a["params"], a["profile"], a["runway"]
-    ts = a["ts"]
+    ts, shape, kept, chunk = a["ts"], a["shape"], a["kept"], a["chunk_size"]
+    devices = None if devices is None else list(devices)
+    if devices is not None and (not devices or not all(isinstance(d, jax.Device) for d in devices)):
+        raise ArgumentError("devices", devices, "a non-empty list of JAX devices (jax.devices())")
     lane_params, n_sets = _lane_params(params)
     bprofile = _batched_profile(profile)
     runways = _lane_runways(runway, a["realisations"], a["seed"])
     y0s, psi_eq, speeds, dist = (np.asarray(x) for x in _prepare(model, lane_params, bprofile, jnp.asarray(ts),
                                                                      jnp.asarray(a["psi0"])))
-    k = model.index(model.angle)
-    args = (model, lane_params, bprofile, runways, jnp.asarray(y0s), jnp.asarray(ts), jnp.asarray(a["rtol"]),
-            jnp.asarray(a["atol"]), a["max_steps"])
-    compiled, compile_s = compiled_for(_batch, *args)
-    t1 = time.perf_counter()
-    ys, t_end, status, steps = _interrupts.call(compiled, *args)
-    run_s = time.perf_counter() - t1
-    ys, t_end, status, steps = (np.asarray(x) for x in (ys, t_end, status, steps))
-
-    d = ys[..., k] - psi_eq[None, None, :, None]
-    amp = _np_peak(np.where(np.isfinite(d), d, 0.0))
-    amp = np.where(np.any(np.isfinite(d), axis=-1), amp, np.nan)
-    t_on, t_off, at_end = _crossings(ts, d, a["threshold"])
-    P = speeds.shape[0]
-    tq = np.stack([t_on, t_off]).transpose(1, 0, 2, 3).reshape(P, -1)  # (P, 2 R S)
-    vq = np.asarray(_speeds_at(bprofile, jnp.asarray(np.where(np.isfinite(tq), tq, 0.0))))
-    vq = np.where(np.isfinite(tq), vq, np.nan).reshape((P, 2) + t_on.shape[1:]).transpose(1, 0, 2, 3)
-
-    decel = profile.decel_mps2 if isinstance(profile, LinearSpeed) else np.full(P, np.nan)
+    decel = profile.decel_mps2 if isinstance(profile, LinearSpeed) else np.full(shape[0], np.nan)
     settings = {
         "model": model.name, "variant": getattr(model, "variant", ""), "angle": model.angle,
         "profile": type(profile).__name__, "t_final_s": a["t_final"], "dt_save_s": float(ts[1] - ts[0]),
         "psi0_rad": a["psi0"], "threshold_rad": a["threshold"], "rtol": a["rtol"], "atol": a["atol"],
         "max_steps": a["max_steps"], "runway": type(runway).__name__, "realisations": a["realisations"],
-        "seed": a["seed"], "parameter_sets": n_sets,
+        "seed": a["seed"], "parameter_sets": n_sets, "chunk_size": chunk,
+        "keep": keep if isinstance(keep, str) or keep is None else [list(map(int, k)) for k in keep],
         "measure": "|psi - psi_eq|; onset/decay: first/last time above the threshold (linear interpolation "
                    "between samples); peak: largest sample refined by a parabolic vertex",
     }
+    store = _RolloutStore(out_dir, overwrite, dict(
+        settings, format=FORMAT_VERSION, shimmy_jax_version=_store._version(), params=_store._param_fingerprint(params),
+        profile_sha256=_tree_sha(profile), runway_settings=_store._runway_settings(runway), kept_lanes=kept))
+    lanes = np.stack(np.unravel_index(np.arange(math.prod(shape)), shape), axis=1).astype(np.int32)
+    k = model.index(model.angle)
+    args = (model, lane_params, bprofile, runways, jnp.asarray(y0s), jnp.asarray(ts), jnp.asarray(a["rtol"]),
+            jnp.asarray(a["atol"]), a["max_steps"])
+    solver = _chunk_solver(args, devices)
+
+    def solve(c):
+        part = lanes[c * chunk:(c + 1) * chunk]
+        ys, t_end, status, steps = (np.asarray(x) for x in _interrupts.call(solver, _padded(part, chunk)))
+        m = len(part)
+        ys, t_end, status, steps = ys[:m], t_end[:m], status[:m], steps[:m]
+        d = ys[..., k] - psi_eq[part[:, 2], None]
+        amp = _np_peak(np.where(np.isfinite(d), d, 0.0))
+        amp = np.where(np.any(np.isfinite(d), axis=-1), amp, np.nan)
+        t_on, t_off, at_end = _crossings(ts, d, a["threshold"])
+        tq = np.stack([t_on, t_off], axis=1)
+        vq = np.asarray(_lane_speeds(bprofile, jnp.asarray(part[:, 0]),
+                                     jnp.asarray(np.where(np.isfinite(tq), tq, 0.0))))
+        vq = np.where(np.isfinite(tq), vq, np.nan)
+        mine = np.isin(np.arange(c * chunk, c * chunk + m), kept)
+        return {"max_amplitude_rad": amp, "t_onset_s": t_on, "t_decay_s": t_off, "v_onset_mps": vq[:, 0],
+                "v_decay_mps": vq[:, 1], "above_at_end": at_end, "status": status.astype(np.int64),
+                "t_end_s": np.asarray(t_end, np.float64), "num_steps": np.asarray(steps, np.int64),
+                "kept_ys": ys[mine]}
+
+    t1 = time.perf_counter()
+    parts = store.run(solve, len(lanes), chunk, kept, (len(ts), model.n_states), progress)
+    run_s = time.perf_counter() - t1 - (solver.compile_s if math.isfinite(solver.compile_s) else 0.0)
+    out = {f: np.concatenate([p[f] for p in parts]) for f in _CHUNK_FIELDS}
+    per_run = {f: out[f].reshape(shape) for f in _CHUNK_FIELDS if f != "kept_ys"}
     return RolloutResult(
-        model=model.name, ts=ts, speed_mps=speeds, distance_m=dist, ys=ys, state_names=model.state_names,
-        state_units=model.state_units, decel_mps2=np.asarray(decel, np.float64), threshold_rad=a["threshold"],
-        psi_eq_rad=psi_eq, max_amplitude_rad=amp, t_onset_s=t_on, t_decay_s=t_off, v_onset_mps=vq[0],
-        v_decay_mps=vq[1], above_at_end=at_end, status=status.astype(int), t_end_s=t_end,
-        num_steps=steps, settings=settings, compile_s=compile_s, run_s=run_s)
+        model=model.name, ts=ts, speed_mps=speeds, distance_m=dist,
+        ys=out["kept_ys"].reshape((len(kept), len(ts), model.n_states)),
+        kept=tuple(tuple(int(j) for j in np.unravel_index(i, shape)) for i in kept),
+        state_names=model.state_names, state_units=model.state_units, decel_mps2=np.asarray(decel, np.float64),
+        threshold_rad=a["threshold"], psi_eq_rad=psi_eq, max_amplitude_rad=per_run["max_amplitude_rad"],
+        t_onset_s=per_run["t_onset_s"], t_decay_s=per_run["t_decay_s"], v_onset_mps=per_run["v_onset_mps"],
+        v_decay_mps=per_run["v_decay_mps"], above_at_end=per_run["above_at_end"].astype(bool),
+        status=per_run["status"].astype(int), t_end_s=per_run["t_end_s"], num_steps=per_run["num_steps"],
+        settings=settings, compile_s=solver.compile_s, run_s=run_s, chunks_computed=store.computed,
+        chunks_reused=store.reused)
+
+
+# ----- chunks ---------------------------------------------------------------------------------------
+FORMAT_VERSION = 1
+"""Version of the rollout chunk files (part of their settings)."""
+
+_META = "rollout_meta.json"
+_CHUNK_FIELDS = ("max_amplitude_rad", "t_onset_s", "t_decay_s", "v_onset_mps", "v_decay_mps", "above_at_end",
+                 "status", "t_end_s", "num_steps", "kept_ys")
+
+
+def _padded(lanes: np.ndarray, n: int) -> np.ndarray:
+    """`lanes` with its last row repeated to n rows (a chunk's shape stays fixed: one compilation)."""
+    return np.concatenate([lanes, np.repeat(lanes[-1:], n - len(lanes), axis=0)]) if len(lanes) < n else lanes
+
+
+@eqx.filter_jit
+def _lane_speeds(profile, ip, tq):
+    """V of profile ip[j] at the times tq[j], shape (m, q)."""
+    return jax.vmap(lambda i, t: jax.vmap(jax.tree_util.tree_map(lambda a: a[i], profile).speed)(t))(ip, tq)
+
+
+def _tree_sha(obj) -> str:
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(obj)]
+    h = hashlib.sha256()
+    for x in leaves:
+        h.update(str(x.dtype).encode() + str(x.shape).encode() + x.tobytes())
+    return h.hexdigest()
+
+
+class _chunk_solver:
+    """Solves one chunk of lane indices: compiled ahead of time on its first call (and timed) on one
+    device, or shared among several `devices` (`map_devices`, each device compiling on its first call:
+    `compile_s` stays NaN). A call whose chunks are all read back from disk compiles nothing."""
+
+    def __init__(self, args, devices):
+        self.model, self.arrays, self.max_steps = args[0], args[1:-1], args[-1]
+        self.devices, self.compiled = devices, None
+        self.compile_s = 0.0 if devices is None or len(devices) == 1 else float("nan")
+
+    def __call__(self, lanes):
+        if self.devices is not None and len(self.devices) > 1:
+            def fn(piece, *arrays):
+                return _lanes_solve(piece, self.model, *arrays, self.max_steps)
+
+            return map_devices(fn, lanes, *self.arrays, devices=self.devices)
+        lanes = jnp.asarray(lanes)
+        if self.compiled is None:
+            if self.devices is not None:
+                self.arrays = jax.device_put(self.arrays, self.devices[0])
+                lanes = jax.device_put(lanes, self.devices[0])
+            self.compiled, self.compile_s = compiled_for(_lanes_solve, lanes, self.model, *self.arrays,
+                                                         self.max_steps)
+        elif self.devices is not None:
+            lanes = jax.device_put(lanes, self.devices[0])
+        return self.compiled(lanes, self.model, *self.arrays, self.max_steps)
+
+
+class _RolloutStore:
+    """The chunks of one `rollout` call: computed, or read back from `out_dir` (the sweep's chunk store)."""
+
+    def __init__(self, out_dir, overwrite: bool, meta: dict):
+        self.path = None if out_dir is None else Path(out_dir)
+        self.meta = meta
+        self.computed = self.reused = 0
+        self.lock = None
+        if self.path is None:
+            return
+        if self.path.exists() and not self.path.is_dir():
+            raise ArgumentError("out_dir", str(self.path), "a directory (this path is a file)")
+        self.path.mkdir(parents=True, exist_ok=True)
+        self.lock = _store._acquire_lock(self.path)
+        try:
+            if overwrite:
+                _store._clear_out_dir(self.path, _META)
+            _store._open_out_dir(self.path, meta, _META)
+        except BaseException:
+            self.lock.close()
+            raise
+
+    def run(self, solve, n_lanes: int, chunk: int, kept: list[int], history_shape: tuple, progress: bool) -> list:
+        """Every chunk's fields, in order; on SIGINT or SIGTERM the finished chunks stay saved."""
+        owner = _store._settings_digest(self.meta)
+        total = -(-n_lanes // chunk)
+        kept = np.asarray(kept, np.int64)
+        rejected, parts = [], []
+        bar = tqdm(total=total, desc="rollout chunks", unit="chunk", disable=not progress, leave=False)
+        try:
+            for c in range(total):
+                m = min(chunk, n_lanes - c * chunk)
+                n_kept = int(np.sum((kept >= c * chunk) & (kept < c * chunk + m)))
+                path = None if self.path is None else _store._chunk_path(self.path, c)
+                data = None
+                if path is not None and path.exists():
+                    data = _store._load_chunk(path, m, owner, _CHUNK_FIELDS, {"kept_ys": (n_kept, *history_shape)})
+                    if data is None:
+                        rejected.append(path.name)
+                    else:
+                        self.reused += 1
+                if data is None:
+                    data = solve(c)
+                    if path is not None:
+                        _store._write_atomic(path, lambda fh, d=data: np.savez(
+                            fh, sha256=_store._digest(d, _CHUNK_FIELDS), settings_sha256=owner, **d))
+                    self.computed += 1
+                parts.append(data)
+                bar.update(1)
+        except (KeyboardInterrupt, Terminated) as exc:
+            where = (f"; they are saved in {self.path}: run the same command again to resume from them"
+                     if self.path is not None else "")
+            text = f"rollout stopped: {len(parts)} of {total} chunks finished{where}"
+            if isinstance(exc, Terminated):
+                raise Terminated(text) from None
+            raise SweepInterrupted(text, finished=len(parts), total=total) from None
+        finally:
+            bar.close()
+            if self.lock is not None:
+                self.lock.close()
+        if rejected:
+            warnings.warn(f"rollout: {len(rejected)} chunk file(s) in {self.path} were damaged or belonged to a run "
+                          f"with other settings ({rejected[0]}): they were recomputed", RuntimeWarning, stacklevel=3)
+        return parts
 
 
 def status_messages(result: RolloutResult) -> list[str]:
@@ -519,7 +750,7 @@ def frozen_band(model: GearModel, params: Parameters, v_lo: float, v_hi: float) 
 def _peak_and_jacobian(model, params, keys, theta, profile, runways, y0s, ts, rtol, atol, max_steps):
     """Peak |psi - psi_eq| of every (profile, realisation) lane and its derivatives w.r.t. `theta` (forward mode).
 
-    `profile` and `runways` have leading axes P and R as in `_batch`; `y0s` has shape (P, n_states).
+    `profile` and `runways` have leading axes P and R as in `_lanes_solve`; `y0s` has shape (P, n_states).
     """
     P = y0s.shape[0]
     rw_leaves = jax.tree_util.tree_leaves(runways)

@@ -117,7 +117,7 @@ def test_rollout_matches_solve_ivp_of_the_reference():
                      t_final=t_final, dt_save=1e-3, rtol=1e-12, atol=1e-15)
     assert run.ok
     for k, name in ((0, "psi"), (4, "x_t")):
-        ours = run.ys[0, 0, 0, :, run.state_names.index(name)]
+        ours = run.history(0)[:, run.state_names.index(name)]
         err = np.max(np.abs(ours - ref.y[k])) / np.max(np.abs(ref.y[k]))
         assert err < 1e-7, (name, err)
 
@@ -132,7 +132,7 @@ def test_zero_deceleration_equals_constant_speed_simulate(model):
     run = sj.rollout(None, sj.linear_speed(V, decel=0.0), model=model, t_final=t_final, dt_save=1e-3,
                      rtol=1e-9, atol=1e-12)
     assert run.ok
-    np.testing.assert_allclose(run.ys[0, 0, 0], ref.ys, rtol=1e-10, atol=1e-12 * np.abs(ref.ys).max())
+    np.testing.assert_allclose(run.history(0), ref.ys, rtol=1e-10, atol=1e-12 * np.abs(ref.ys).max())
 
 
 @pytest.mark.parametrize("model,kind", [(sj.Somieski(), "tabulated"),
@@ -161,7 +161,8 @@ def test_batched_lanes_equal_single_runs():
     batch = sj.rollout(params, prof, **kw)
     assert batch.status.shape == (2, 2, 2) and batch.ok
     one = sj.rollout(base.replace(C_psi=40.0), sj.linear_speed(40.0, decel=30.0, v_end=30.0), **kw)
-    np.testing.assert_allclose(batch.ys[1, :, 1], one.ys[0, :, 0], rtol=1e-9, atol=1e-13)
+    for r in range(2):
+        np.testing.assert_allclose(batch.history(1, r, 1), one.history(0, r, 0), rtol=1e-9, atol=1e-13)
 
 
 # ----- physics of a passage through the band -----------------------------------------------------
@@ -194,7 +195,7 @@ def test_slow_rollout_follows_the_frozen_speed_limit_cycle(calibrated):
         frozen.append(run.peak("psi", 0.5))
     r = sj.rollout(calibrated, sj.linear_speed(42.0, decel=0.25, v_end=30.0), psi0=0.2, rtol=1e-7, atol=1e-10)
     assert r.ok
-    psi = np.abs(r.angle[0, 0, 0])
+    psi = np.abs(r.angle_history(0))
     for V, amp in zip(speeds, frozen):
         t_at = (42.0 - V) / 0.25
         win = (r.ts > t_at - 0.25) & (r.ts <= t_at + 0.25) if V > 30.0 else r.ts > r.ts[-1] - 0.5
@@ -248,6 +249,9 @@ def _csv(tmp_path, text):
     (["--speed-profile", "CSV:0,10\n1,-3\n"], "--speed-profile"),
     (["--speed-profile", "CSV:0,10\n1,5\n", "--t-final", "3"], "--t-final"),
     (["--speed-profile", "CSV:0,10\n1,5\n", "--decel", "1"], "--decel"),
+    (["--chunk-size", "0"], "--chunk-size"),
+    (["--devices", "0"], "--devices"),
+    (["--devices", "99"], "--devices"),
 ])
 def test_cli_bad_input_refused_before_any_solve(tmp_path, capsys, extra, match):
     extra = [(_csv(tmp_path, e[4:]) if e.startswith("CSV:") else e) for e in extra]
@@ -310,3 +314,153 @@ def test_rollout_study_quick(tmp_path):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     # The slowest quick rollout (4 m/s^2) reaches the largest frozen-speed cycle amplitude.
     assert f["runs"][0]["peak_rad"] == pytest.approx(f["max_frozen_cycle_amplitude_rad"], rel=0.02)
+
+
+# ----- chunks, kept histories, resume and devices -----------------------------------------------
+CHUNKED = dict(t_final=0.4, dt_save=2e-3, psi0=0.009, rtol=1e-6, atol=1e-9)
+MEASURES = ("max_amplitude_rad", "t_onset_s", "t_decay_s", "v_onset_mps", "v_decay_mps", "above_at_end", "status",
+            "num_steps", "t_end_s")
+
+
+def _six_runs():
+    """3 decelerations x 2 dampers of the standard gear: 6 runs, some shimmying, some not."""
+    p = sj.NLG5Params.from_dict(STANDARD)
+    return p.replace(C_psi=np.array([15.0, 60.0])), sj.linear_speed(40.0, decel=[4.0, 30.0, 60.0], v_end=30.0)
+
+
+def _assert_same_runs(a, b):
+    for f in MEASURES:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_chunks_and_kept_histories_leave_every_run_unchanged():
+    params, prof = _six_runs()
+    whole = sj.rollout(params, prof, chunk_size=6, **CHUNKED)
+    assert whole.status.shape == (3, 1, 2) and whole.ok and whole.chunks_computed == 1
+    assert whole.kept == tuple((p, 0, s) for p in range(3) for s in range(2))
+    assert 0 < np.sum(whole.t_onset_s > 0) < 6  # some runs pass the threshold, some do not
+    parts = sj.rollout(params, prof, chunk_size=4, keep=[(2, 0, 1), (0, 0, 0)], **CHUNKED)  # chunks of 4 and 2
+    assert parts.chunks_computed == 2
+    _assert_same_runs(parts, whole)
+    assert parts.kept == ((0, 0, 0), (2, 0, 1)) and parts.ys.shape == (2, whole.ts.size, 9)
+    np.testing.assert_array_equal(parts.history(2, 0, 1), whole.history(2, 0, 1))
+    np.testing.assert_array_equal(parts.angle[1], whole.angle_history(2, 0, 1))
+    with pytest.raises(sj.ArgumentError, match="keep"):
+        parts.history(1, 0, 0)
+    first = sj.rollout(params, prof, chunk_size=4, keep="first", **CHUNKED)
+    assert first.kept == ((0, 0, 0), (1, 0, 0), (2, 0, 0))
+    for bad in ("some", [(3, 0, 0)], [(0, 0)], [(0, 0, True)]):
+        with pytest.raises(sj.ArgumentError, match="keep"):
+            sj.rollout(params, prof, keep=bad, **CHUNKED)
+    for bad in (0, 2.5, True):
+        with pytest.raises(sj.ArgumentError, match="chunk_size"):
+            sj.rollout(params, prof, chunk_size=bad, **CHUNKED)
+
+
+def test_rollout_resumes_from_its_chunk_store(tmp_path):
+    params, prof = _six_runs()
+    store = tmp_path / "chunks"
+    first = sj.rollout(params, prof, chunk_size=4, out_dir=store, **CHUNKED)
+    assert (first.chunks_computed, first.chunks_reused) == (2, 0)
+    again = sj.rollout(params, prof, chunk_size=4, out_dir=store, **CHUNKED)
+    assert (again.chunks_computed, again.chunks_reused) == (0, 2) and again.compile_s == 0.0
+    _assert_same_runs(again, first)
+    np.testing.assert_array_equal(again.ys, first.ys)
+    (store / "chunk_000001.npz").unlink()  # as an interrupted call leaves it
+    (store / "chunk_000000.npz").write_bytes(b"damaged")
+    with pytest.warns(RuntimeWarning, match="damaged"):
+        third = sj.rollout(params, prof, chunk_size=4, out_dir=store, **CHUNKED)
+    assert (third.chunks_computed, third.chunks_reused) == (2, 0)
+    _assert_same_runs(third, first)
+    with pytest.raises(sj.ArgumentError, match="out_dir") as err:  # another run's store is not mixed in
+        sj.rollout(params, prof, chunk_size=4, out_dir=store, **dict(CHUNKED, psi0=0.02))
+    assert "psi0_rad" in str(err.value)
+    other = sj.rollout(params, prof, chunk_size=4, out_dir=store, overwrite=True, **dict(CHUNKED, psi0=0.02))
+    assert other.chunks_computed == 2 and not np.array_equal(other.max_amplitude_rad, first.max_amplitude_rad)
+
+
+_DEVICES_SCRIPT = """
+import sys
+import jax
+jax.config.update("jax_num_cpu_devices", 4)
+import numpy as np
+import shimmy_jax as sj
+from reference_nlg5 import TABLE1
+
+p = sj.NLG5Params.from_dict(dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81))
+params = p.replace(C_psi=np.array([15.0, 60.0]))
+prof = sj.linear_speed(40.0, decel=[4.0, 30.0, 60.0], v_end=30.0)
+kw = dict(t_final=0.4, dt_save=2e-3, psi0=0.009, rtol=1e-6, atol=1e-9, chunk_size=4)
+out = {}
+for n in (3, 1):  # 3 devices: chunks of 4 runs padded to 6
+    r = sj.rollout(params, prof, devices=jax.devices()[:n], out_dir=sys.argv[2] if n == 3 else None, **kw)
+    out[f"amp-{n}"], out[f"steps-{n}"], out[f"ys-{n}"] = r.max_amplitude_rad, r.num_steps, r.ys
+again = sj.rollout(params, prof, devices=jax.devices()[:2], out_dir=sys.argv[2], **kw)
+out["reused"] = np.array([again.chunks_computed, again.chunks_reused])
+np.savez(sys.argv[1], **out)
+"""
+
+
+@pytest.mark.slow
+def test_rollout_on_several_devices_equals_one_device(tmp_path):
+    """On 3 of 4 CPU devices (a subprocess: the device count is set before JAX starts) every run equals
+    the one-device run; chunks stored on 3 devices are reused on 2."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parent
+    env = dict(os.environ, PYTHONPATH=f"{here.parent}{os.pathsep}{here}")
+    path = tmp_path / "out.npz"
+    done = subprocess.run([sys.executable, "-c", _DEVICES_SCRIPT, str(path), str(tmp_path / "store")], env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    with np.load(path) as z:
+        np.testing.assert_array_equal(z["amp-3"], z["amp-1"])
+        np.testing.assert_array_equal(z["steps-3"], z["steps-1"])
+        np.testing.assert_array_equal(z["ys-3"], z["ys-1"])
+        np.testing.assert_array_equal(z["reused"], [0, 2])
+
+
+_RESUME_ARGV = ["rollout", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--v0-kmh", "150",
+                "--decel", "4,8,16,32", "--v-end-kmh", "100", "--chunk-size", "1", "--no-progress", "--json"]
+
+
+@pytest.mark.slow
+def test_cli_rollout_interrupted_then_resumed_equals_one_run(tmp_path):
+    """SIGINT after the first chunk is saved: exit 130 with the resume hint; the same command again reuses
+    the saved chunks and prints the runs of an uninterrupted run."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "shimmy_jax", *_RESUME_ARGV, "--out", str(out)]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not (out / "chunks" / "chunk_000000.npz").exists() and time.monotonic() < deadline:
+            assert proc.poll() is None, proc.communicate()[1][-2000:]
+            time.sleep(0.05)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130, err[-2000:]
+    assert "interrupted" in err and "resume" in err and "Traceback" not in err
+    saved = len(list((out / "chunks").glob("chunk_*.npz")))
+    assert 1 <= saved < 4
+    resumed = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    timing = json.loads((out / "rollout.json").read_text())["timing"]
+    assert timing["chunks_reused"] == saved and timing["chunks_computed"] == 4 - saved
+    fresh = subprocess.run(cmd[:-1] + [str(tmp_path / "fresh")], env=env, capture_output=True, text=True, timeout=300)
+    assert fresh.returncode == 0, fresh.stderr[-2000:]
+    assert json.loads(resumed.stdout) == json.loads(fresh.stdout)

@@ -89,7 +89,7 @@ def run(out: Path, quick: bool = False) -> StudyResult:
         prof = linear_speed(v0, decel=decels, v_end=0.0)
     r = rollout(params, prof, psi0=PSI0, threshold=THRESHOLD, dt_save=1e-3, **tol)
     if quick:
-        amp_c = np.max(np.abs(r.angle[n_d:, 0, 0, -500:]), axis=-1)
+        amp_c = np.array([np.max(np.abs(r.angle_history(i)[-500:])) for i in range(n_d, n_d + vc.size)])
         stable_c = np.ones(vc.size, bool)
         branch_kind = (f"constant-speed runs of {r.ts[-1]:.3g} s from psi0 = {PSI0:g} rad, peak abs psi over the "
                        "last 0.5 s (quick mode)")
@@ -141,7 +141,7 @@ def run(out: Path, quick: bool = False) -> StudyResult:
         ax.axvspan(lo * 3.6, hi * 3.6, color="0.5", alpha=0.15, lw=0, label="frozen-speed unstable band")
     win = 40  # 40 ms windows: more than a period of the ~30 Hz shimmy
     for i, a in enumerate(decels):
-        psi = np.abs(r.angle[i, 0, 0])
+        psi = np.abs(r.angle_history(i))
         n = psi.size // win
         env = psi[: n * win].reshape(n, win).max(axis=1)
         vs = r.speed_mps[i, : n * win].reshape(n, win).mean(axis=1)
