@@ -5,6 +5,11 @@ computation returns, which for one chunk of a long sweep can be a minute. `call`
 on a helper thread and waits for it in short slices, so the main thread handles a signal at once; the
 computation left running is abandoned (the command line then ends its process without waiting for it).
 
+The command line runs each command itself on a helper thread (`run_command`) and waits for it in the
+same slices, so that a signal is honoured at once even where the command compiles or computes
+outside `call` (XLA compiles on the calling thread too, for seconds); the command gets a moment to
+stop at its own next check, so that its exception (which says what it saved) is the one raised.
+
 The command line installs `on_signal` for SIGINT and SIGTERM (`install`). It records the signal
 before raising, so that an interrupt swallowed by code in between (a library that catches
 `BaseException`) is raised again at the next `check` or `call`, and the command still ends as
@@ -25,7 +30,7 @@ import jax
 
 from ._errors import Terminated
 
-__all__ = ["call", "check", "install", "pending"]
+__all__ = ["call", "check", "install", "pending", "run_command"]
 
 _POLL_S = 0.05
 _pending: list[int] = []
@@ -90,19 +95,56 @@ def call(fn, *args, **kwargs):
     raised here.
     """
     check()
-    box: dict = {}
-
-    def work():
-        try:
-            box["out"] = jax.block_until_ready(fn(*args, **kwargs))
-        except BaseException as exc:  # handed to the waiting thread
-            box["exc"] = exc
-
-    worker = threading.Thread(target=work, name="shimmy-jax-compute", daemon=True)
-    worker.start()
-    while worker.is_alive():
-        worker.join(_POLL_S)
+    box, done = _start(lambda: jax.block_until_ready(fn(*args, **kwargs)), "shimmy-jax-compute")
+    while not done.wait(_POLL_S):
         check()
+    check()
     if "exc" in box:
         raise box["exc"]
     return box["out"]
+
+
+GRACE_S = 1.0
+"""After a signal, how long `run_command` waits for the command to stop at its own next check."""
+
+
+def run_command(fn, *args):
+    """`fn(*args)` on a helper thread while this (the main) thread waits in slices of 50 ms.
+
+    On SIGINT or SIGTERM the command has `GRACE_S` to stop by itself (at its next `check` or
+    `call`, raising its own interrupt: a sweep's says which chunks it saved); that exception is raised
+    here, or else the signal's own. The command, if still running, is abandoned on its daemon thread.
+    Exceptions of `fn` are raised here.
+    """
+    box, done = _start(lambda: fn(*args), "shimmy-jax-command")
+    try:
+        while not done.wait(_POLL_S):
+            pass
+    except (KeyboardInterrupt, Terminated):
+        done.wait(GRACE_S)
+        if isinstance(box.get("exc"), (KeyboardInterrupt, Terminated)):
+            raise box["exc"] from None
+        raise
+    if "exc" in box:
+        raise box["exc"]
+    return box.get("out")
+
+
+def _start(fn, name: str):
+    """Runs `fn()` on a daemon thread; returns the box its result or exception lands in, and the event set
+    when it has. (Waiting on an event, not on `Thread.join`: a join interrupted by a signal handler's
+    exception while the thread runs marks the thread as stopped in Python 3.11, so a later join would not
+    wait.)"""
+    box: dict = {}
+    done = threading.Event()
+
+    def work():
+        try:
+            box["out"] = fn()
+        except BaseException as exc:  # handed to the waiting thread
+            box["exc"] = exc
+        finally:
+            done.set()
+
+    threading.Thread(target=work, name=name, daemon=True).start()
+    return box, done

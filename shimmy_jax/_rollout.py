@@ -387,7 +387,7 @@ def check_rollout_args(params=None, profile=None, *, model=None, runway=None, re
         chunk_size = int(max(1, min(DEFAULT_CHUNK, n_lanes, CHUNK_BYTES // per_lane)))
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise ArgumentError("chunk_size", chunk_size, "an integer >= 1 (runs solved together)")
-    chunk_size = int(chunk_size)
+    chunk_size = min(int(chunk_size), n_lanes)  # a chunk never pads past the runs there are
     need = per_lane * min(chunk_size, n_lanes) + 8.0 * n_save * model.n_states * len(kept)
     if need > memory_limit_bytes():
         raise ArgumentError("dt_save", dt, f"a save grid needing at most {memory_limit_bytes() / 2**30:.3g} GiB",
@@ -444,12 +444,6 @@ def _prepare(model, params, profile, ts, psi0):
     speeds = jax.vmap(lambda pr: jax.vmap(pr.speed)(ts))(profile)
     dist = jax.vmap(lambda pr: jax.vmap(pr.distance)(ts))(profile)
     return y0s, psi_eq, speeds, dist
-
-
-@eqx.filter_jit
-def _speeds_at(profile, tq):
-    """V of profile i at the times tq[i], shape (P, m)."""
-    return jax.vmap(lambda pr, t: jax.vmap(pr.speed)(t))(profile, tq)
 
 
 def _np_peak(d: np.ndarray) -> np.ndarray:

@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     restore = _interrupts.install()
     try:
-        rc = int(args.func(args) or 0)
+        rc = int(_interrupts.run_command(args.func, args) or 0)
         _interrupts.check()  # an interrupt that something on the way swallowed
         return rc
     except ShimmyError as exc:

@@ -7,6 +7,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -103,6 +104,50 @@ def test_call_honours_sigint_while_xla_computes():
     assert _interrupts.pending() == signal.SIGINT
 
 
+def test_run_command_honours_sigint_outside_call_and_keeps_the_commands_own_message():
+    """A command computing on its own thread (not through `call`: a compilation, say) is left at once;
+    one that stops at its next check raises its own interrupt, whose message says what it saved."""
+    import threading
+
+    from shimmy_jax import _interrupts
+    from shimmy_jax._errors import SweepInterrupted
+
+    f, x, n = _long_xla_loop()
+    restore = _interrupts.install()
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    t0 = time.monotonic()
+    try:
+        timer.start()
+        with pytest.raises(KeyboardInterrupt) as err:
+            _interrupts.run_command(lambda: jax.block_until_ready(f(x, n)))
+        waited = time.monotonic() - t0
+    finally:
+        timer.cancel()
+        restore()
+    assert waited < 0.3 + _interrupts.GRACE_S + 0.5 and not isinstance(err.value, SweepInterrupted)
+
+    def polite():
+        while True:
+            try:
+                _interrupts.check()
+            except KeyboardInterrupt:
+                raise SweepInterrupted("3 chunks saved", finished=3, total=9) from None
+            time.sleep(0.01)
+
+    restore = _interrupts.install()
+    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
+    try:
+        timer.start()
+        with pytest.raises(SweepInterrupted, match="3 chunks saved"):
+            _interrupts.run_command(polite)
+    finally:
+        timer.cancel()
+        restore()
+    assert _interrupts.run_command(lambda a, b: a + b, 2, 3) == 5
+    with pytest.raises(ZeroDivisionError):
+        _interrupts.run_command(lambda: 1 / 0)
+
+
 def test_swallowed_interrupt_raised_again():
     """An interrupt caught on the way (by code that catches BaseException) is raised at the next check."""
     from shimmy_jax import _interrupts
@@ -169,8 +214,8 @@ _LONG_COMMANDS = {
                    "--strategy", "vmap", "--no-progress", "--out", "{out}"],
     "stability-map": ["stability", "--preset", "paper-calibrated", "--map-n", "400", "--out", "{out}"],
     "cycles": ["cycles", "--preset", "paper-calibrated", "--out", "{out}"],
-    "calibrate": ["calibrate", "--out", "{out}"],
-    "tune-damper": ["tune-damper", "--out", "{out}"],
+    "calibrate": ["calibrate", "--set", "K_psi=20000", "--set", "C_psi=15", "--no-amplitudes", "--out", "{out}"],
+    "tune-damper": ["tune-damper", "--fz-min", "5000", "--fz-max", "9000", "--out", "{out}"],
     "rollout": ["rollout", "--preset", "paper-calibrated", "--decel", "0.5,1,2", "--no-progress", "--out", "{out}"],
 }
 
