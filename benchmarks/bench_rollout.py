@@ -8,8 +8,9 @@ persistent compilation cache is not used):
 
 - "one batch": every run in one chunk, every history kept (`chunk_size=N, keep="all"`), the memory
   of a single vmap over all runs;
-- "chunked": chunks of 32 runs, the history of the first run only
-  (`chunk_size=32, keep=[(0, 0, 0)]`): memory set by the chunk, not by N.
+- "chunked": the default chunks (at most 116 runs of 9.2 MB of working memory each: 1 GiB), the
+  history of the first run only
+  (`keep=[(0, 0, 0)]`): memory set by the chunk, not by N.
 
 Peak resident memory from `getrusage`; the measures of every run are checked equal between the two.
 
@@ -21,6 +22,8 @@ import os
 import subprocess
 import sys
 
+import numpy as np
+
 CHILD = """
 import json, resource, sys, time
 import numpy as np
@@ -31,7 +34,7 @@ from reference_nlg5 import TABLE1
 n, mode = int(sys.argv[1]), sys.argv[2]
 p = sj.NLG5Params.from_dict(dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81))
 prof = sj.linear_speed(150 / 3.6, decel=np.linspace(2.0, 8.0, n), v_end=100 / 3.6)
-kw = dict(chunk_size=n, keep="all") if mode == "one batch" else dict(chunk_size=32, keep=[(0, 0, 0)])
+kw = dict(chunk_size=n, keep="all") if mode == "one batch" else dict(keep=[(0, 0, 0)])
 t0 = time.perf_counter()
 r = sj.rollout(p, prof, dt_save=2e-4, **kw)
 wall = time.perf_counter() - t0
@@ -60,9 +63,11 @@ def main():
             print(f"{n:>6} {mode:>10} {r['wall_s']:>8.2f} {r['compile_s']:>10.2f} {r['run_s']:>7.2f} "
                   f"{r['rss_mb']:>12.0f} {r['kept']:>5}", flush=True)
         one, chunked = res["one batch"], res["chunked"]
-        same = one["peak"] == chunked["peak"] and one["steps"] == chunked["steps"]
-        print(f"{n:>6} measures equal bit for bit: {same}; memory one batch / chunked = "
-              f"{one['rss_mb'] / chunked['rss_mb']:.2f}x", flush=True)
+        a, b = np.array(one["peak"]), np.array(chunked["peak"])
+        rel = float(np.max(np.abs(a - b) / np.abs(a)))
+        steps = int(np.sum(np.array(one["steps"]) != np.array(chunked["steps"])))
+        print(f"{n:>6} peaks: {int(np.sum(a != b))} of {n} differ, by {rel:.2g} relative at most; step counts: "
+              f"{steps} differ; memory one batch / chunked = {one['rss_mb'] / chunked['rss_mb']:.2f}x", flush=True)
 
 
 if __name__ == "__main__":

@@ -159,7 +159,7 @@ def register(sub) -> None:
                         f"realisation of each deceleration) or none (default: all up to {KEEP_ALL_UP_TO} runs, else "
                         "first); the measures of every run are always kept")
     b.add_argument("--chunk-size", type=int, default=None,
-                   help="runs solved together (default: up to 64, fewer for long histories); finished chunks are "
+                   help="runs solved together (default: up to 256, fewer for long histories); finished chunks are "
                         f"kept in DIR/{CHUNK_DIR}, so an interrupted run resumes when run again")
     add_devices_option(b, "devices to share each chunk's runs among: on CPU, N CPU devices (default: 1, since one "
                           "device already uses every core); on a GPU machine, the first N GPUs (default: all)")

@@ -60,8 +60,9 @@ DEFAULT_DT_SAVE = 1e-3
 """Default spacing of the saved time history, s (about 30 samples per period at the 30 Hz shimmy of the
 calibrated gear; the peak is refined by a parabolic vertex, see `steady_amplitude`)."""
 
-DEFAULT_CHUNK = 64
-"""Runs solved together (one chunk) at most, unless memory asks for fewer (`CHUNK_BYTES`)."""
+DEFAULT_CHUNK = 256
+"""Runs solved together (one chunk) at most, unless memory asks for fewer (`CHUNK_BYTES`). Wider chunks
+are faster on CPU (512 runs: 34.8 s in one chunk, 44.6 s in chunks of 64; docs/performance.md)."""
 
 CHUNK_BYTES = 2**30
 """Working memory of one chunk's solves, bytes, that sets the default chunk size of long runs."""
@@ -383,8 +384,9 @@ def check_rollout_args(params=None, profile=None, *, model=None, runway=None, re
     from ._cli_common import memory_limit_bytes
 
     per_lane = 8.0 * n_save * (model.n_states + 2) * 3  # a solving lane: its saved states and the solver's copies
-    if chunk_size is None:
-        chunk_size = int(max(1, min(DEFAULT_CHUNK, n_lanes, CHUNK_BYTES // per_lane)))
+    if chunk_size is None:  # the largest allowed, then evened out over the chunks needed (least padding)
+        largest = int(max(1, min(DEFAULT_CHUNK, n_lanes, CHUNK_BYTES // per_lane)))
+        chunk_size = -(-n_lanes // -(-n_lanes // largest))
     if isinstance(chunk_size, bool) or not isinstance(chunk_size, (int, np.integer)) or chunk_size < 1:
         raise ArgumentError("chunk_size", chunk_size, "an integer >= 1 (runs solved together)")
     chunk_size = min(int(chunk_size), n_lanes)  # a chunk never pads past the runs there are
@@ -513,8 +515,9 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
         max_steps: step limit per run (default: about 20000 per simulated second at rtol 1e-8).
         keep: the runs whose full histories are returned: "all" (default), "first" (run (p, 0, 0) of each
             profile), "none", or a list of (profile, realisation, parameter set) index triples.
-        chunk_size: runs solved together (default: up to 64, fewer where a chunk's histories would pass
-            1 GiB). The results do not depend on it.
+        chunk_size: runs solved together (default: up to 256, fewer where a chunk's histories would pass
+            1 GiB, evened out over the chunks). The results agree across chunk sizes to rounding (XLA's
+            vectorised code differs in the last bits with the width of the batch).
         out_dir: chunk store: finished chunks are kept there and reused by a call with the same
             settings (an interrupted one resumes). None keeps nothing on disk.
         overwrite: start over in `out_dir` (its chunks are deleted once this call holds its lock).
