@@ -8,7 +8,7 @@ persistent compilation cache is not used):
 
 - "one batch": every run in one chunk, every history kept (`chunk_size=N, keep="all"`), the memory
   of a single vmap over all runs;
-- "chunked": the default chunks (at most 116 runs of 9.2 MB of working memory each: 1 GiB), the
+- "chunked": the default chunks (at most 117 runs of 9.2 MB of working memory each: 1 GiB), the
   history of the first run only
   (`keep=[(0, 0, 0)]`): memory set by the chunk, not by N.
 

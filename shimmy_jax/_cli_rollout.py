@@ -144,7 +144,8 @@ def register(sub) -> None:
         "rollout", help="a landing rollout or take-off run at changing speed",
         description="Run the gear along a speed profile: a landing rollout (--decel, from --v0-kmh down to "
         "--v-end-kmh), a take-off run (--accel) or a tabulated V(t) (--speed-profile), on a flat, rough or measured "
-        "runway read at the distance run. Writes rollout.csv (t, V, x and psi of every run), rollout.png (psi against "
+        "runway read at the distance run. Writes rollout.csv (t, V, x and psi of every kept run: --keep), rollout.png "
+        "(psi against "
         "time, the speed on a second axis, the frozen-speed unstable band shaded), rollout.json and params.toml to "
         "DIR. Onset and decay are the first and last time |psi - psi_eq| exceeds --threshold (psi_eq = 0 for the "
         "shipped models).")

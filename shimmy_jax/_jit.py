@@ -19,7 +19,8 @@ _CACHE: dict = {}
 
 def _key(fn, args, kwargs):
     leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
-    return (fn, treedef, tuple((tuple(x.shape), str(x.dtype)) if hasattr(x, "dtype") else x for x in leaves))
+    return (fn, treedef, tuple((tuple(x.shape), str(x.dtype), getattr(x, "sharding", None)) if hasattr(x, "dtype")
+                               else x for x in leaves))
 
 
 def compiled_for(fn, *args, **kwargs):

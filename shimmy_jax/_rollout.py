@@ -67,6 +67,9 @@ are faster on CPU (512 runs: 34.8 s in one chunk, 44.6 s in chunks of 64; docs/p
 CHUNK_BYTES = 2**30
 """Working memory of one chunk's solves, bytes, that sets the default chunk size of long runs."""
 
+ONE_CHUNK = 2**62
+"""`chunk_size` for every run in one chunk (the gradients' single vmap): the memory check counts them all."""
+
 DEFAULT_RTOL = 1e-6
 DEFAULT_ATOL = 1e-9
 
@@ -546,19 +549,20 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
     y0s, psi_eq, speeds, dist = (np.asarray(x) for x in _prepare(model, lane_params, bprofile, jnp.asarray(ts),
                                                                      jnp.asarray(a["psi0"])))
     decel = profile.decel_mps2 if isinstance(profile, LinearSpeed) else np.full(shape[0], np.nan)
+    kept_triples = tuple(tuple(int(j) for j in np.unravel_index(i, shape)) for i in kept)
     settings = {
         "model": model.name, "variant": getattr(model, "variant", ""), "angle": model.angle,
         "profile": type(profile).__name__, "t_final_s": a["t_final"], "dt_save_s": float(ts[1] - ts[0]),
         "psi0_rad": a["psi0"], "threshold_rad": a["threshold"], "rtol": a["rtol"], "atol": a["atol"],
         "max_steps": a["max_steps"], "runway": type(runway).__name__, "realisations": a["realisations"],
         "seed": a["seed"], "parameter_sets": n_sets, "chunk_size": chunk,
-        "keep": keep if isinstance(keep, str) or keep is None else [list(map(int, k)) for k in keep],
+        "keep": keep if isinstance(keep, str) or keep is None else [list(t) for t in kept_triples],
         "measure": "|psi - psi_eq|; onset/decay: first/last time above the threshold (linear interpolation "
                    "between samples); peak: largest sample refined by a parabolic vertex",
     }
-    store = _RolloutStore(out_dir, overwrite, dict(
-        settings, format=FORMAT_VERSION, shimmy_jax_version=_store._version(), params=_store._param_fingerprint(params),
-        profile_sha256=_tree_sha(profile), runway_settings=_store._runway_settings(runway), kept_lanes=kept))
+    meta = dict(settings, format=FORMAT_VERSION, shimmy_jax_version=_store._version(),
+                params=_store._param_fingerprint(params), profile_sha256=_tree_sha(profile),
+                runway_settings=_store._runway_settings(runway), kept_lanes=kept)
     lanes = np.stack(np.unravel_index(np.arange(math.prod(shape)), shape), axis=1).astype(np.int32)
     k = model.index(model.angle)
     args = (model, lane_params, bprofile, runways, jnp.asarray(y0s), jnp.asarray(ts), jnp.asarray(a["rtol"]),
@@ -584,6 +588,7 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
                 "t_end_s": np.asarray(t_end, np.float64), "num_steps": np.asarray(steps, np.int64),
                 "kept_ys": ys[mine]}
 
+    store = _RolloutStore(out_dir, overwrite, meta)  # holds the store's lock until `run` returns
     t1 = time.perf_counter()
     parts = store.run(solve, len(lanes), chunk, kept, (len(ts), model.n_states), progress)
     run_s = time.perf_counter() - t1 - (solver.compile_s if math.isfinite(solver.compile_s) else 0.0)
@@ -592,7 +597,7 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
     return RolloutResult(
         model=model.name, ts=ts, speed_mps=speeds, distance_m=dist,
         ys=out["kept_ys"].reshape((len(kept), len(ts), model.n_states)),
-        kept=tuple(tuple(int(j) for j in np.unravel_index(i, shape)) for i in kept),
+        kept=kept_triples,
         state_names=model.state_names, state_units=model.state_units, decel_mps2=np.asarray(decel, np.float64),
         threshold_rad=a["threshold"], psi_eq_rad=psi_eq, max_amplitude_rad=per_run["max_amplitude_rad"],
         t_onset_s=per_run["t_onset_s"], t_decay_s=per_run["t_decay_s"], v_onset_mps=per_run["v_onset_mps"],
@@ -814,7 +819,8 @@ def peak_gradient(params: Parameters | None = None, profile: SpeedProfile | None
         ArgumentError: for bad input (as `rollout`), a batch of parameter sets or an unknown key.
     """
     a = check_rollout_args(params, profile, model=model, runway=runway, realisations=realisations, seed=seed,
-                           t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol, max_steps=max_steps)
+                           t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol, max_steps=max_steps,
+                           keep="none", chunk_size=ONE_CHUNK)
     model, params, profile, runway = a["model"], a["params"], a["profile"], a["runway"]
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set")
@@ -918,7 +924,7 @@ def tune_damper_rollout(params: Parameters | None = None, profile: SpeedProfile 
         raise ArgumentError("c_bounds", c_bounds, "lower < upper (N m s/rad)")
     rtol_c = float(check_arg("rtol_c", rtol_c, "positive"))
     # Every check of the rollout itself, before the first solve.
-    check_rollout_args(params, profile, model=model, **rollout_kw)
+    check_rollout_args(params, profile, model=model, keep="none", chunk_size=ONE_CHUNK, **rollout_kw)
     log = []
 
     def evaluate(c, kind):

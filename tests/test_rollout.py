@@ -377,6 +377,13 @@ def test_rollout_resumes_from_its_chunk_store(tmp_path):
     assert "psi0_rad" in str(err.value)
     other = sj.rollout(params, prof, chunk_size=4, out_dir=store, overwrite=True, **dict(CHUNKED, psi0=0.02))
     assert other.chunks_computed == 2 and not np.array_equal(other.max_amplitude_rad, first.max_amplitude_rad)
+    # The same kept runs, listed in another order or twice, are the same settings (a generator too).
+    listed = sj.rollout(params, prof, chunk_size=4, keep=[(1, 0, 0), (0, 0, 1), (1, 0, 0)], out_dir=tmp_path / "k",
+                        **CHUNKED)
+    again = sj.rollout(params, prof, chunk_size=4, keep=(t for t in [(0, 0, 1), (1, 0, 0)]), out_dir=tmp_path / "k",
+                       **CHUNKED)
+    assert again.chunks_reused == 2 and again.kept == listed.kept == ((0, 0, 1), (1, 0, 0))
+    assert again.settings["keep"] == [[0, 0, 1], [1, 0, 0]]
 
 
 _DEVICES_SCRIPT = """
