@@ -24,7 +24,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from . import _fused
+from . import _fused, _interrupts
 
 __all__ = ["FusedPlan", "run_fused", "put", "fetch"]
 
@@ -226,6 +226,7 @@ def run_fused(plan: FusedPlan, compiled_for: Callable, lane_inputs: Callable, to
     compiled, compile_s = compiled_for(carry, params_g, (*inputs_g, put(reset, plan.lanes)),
                                        (*rep, np.int32(iters)))
     while any(s is not None for s in slot):
+        _interrupts.check()  # between segments: a command run on a helper thread stops here (`run_command`)
         t0 = time.perf_counter()
         carry, res, done = compiled(carry, plan.runway, params_g, *inputs_g, put(reset, plan.lanes), *rep,
                                     np.int32(iters))

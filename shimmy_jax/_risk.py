@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
+from . import _interrupts
 from . import _sweep as _store
 from ._errors import ArgumentError, SweepInterrupted, Terminated
 from ._params import G_STANDARD, Parameters
@@ -271,8 +272,9 @@ def _abscissa_at(model, params, v, devices=None):
 def _chunk_stability(model, params, speeds, v_star, devices=None):
     from ._hurwitz import unstable_grid
 
-    unstable, ok = unstable_grid(model, params, speeds, devices)
-    margin = _abscissa_at(model, params, v_star, devices)
+    # On a helper thread, waited on in slices (`_interrupts.call`): an interrupt stops the chunk at once.
+    unstable, ok = _interrupts.call(unstable_grid, model, params, speeds, devices)
+    margin = _interrupts.call(_abscissa_at, model, params, v_star, devices)
     return unstable, margin, ~ok
 
 

@@ -694,6 +694,7 @@ class _RolloutStore:
         bar = tqdm(total=total, desc="rollout chunks", unit="chunk", disable=not progress, leave=False)
         try:
             for c in range(total):
+                _interrupts.check()
                 m = min(chunk, n_lanes - c * chunk)
                 n_kept = int(np.sum((kept >= c * chunk) & (kept < c * chunk + m)))
                 path = None if self.path is None else _store._chunk_path(self.path, c)
