@@ -53,7 +53,7 @@ from tqdm.auto import tqdm
 
 from . import _interrupts
 from . import _sweep as _store
-from ._errors import ArgumentError, SweepInterrupted, Terminated
+from ._errors import ArgumentError, Terminated
 from ._params import G_STANDARD, Parameters
 from ._uncertain import Uncertain, draw_uniforms
 from .models import GearModel
@@ -533,13 +533,8 @@ def risk(
                     partial = (c, data, rows)
                 c += 1
                 bar.update(1)
-    except (KeyboardInterrupt, Terminated) as exc:
-        where = (f"; they are saved in {out_path}: run the same command again to resume from them"
-                 if out_path is not None else "")
-        text = f"risk stopped: {computed + reused} chunks finished{where}"
-        if isinstance(exc, Terminated):
-            raise Terminated(text) from None
-        raise SweepInterrupted(text, finished=computed + reused, total=total) from None
+    except (KeyboardInterrupt, Terminated) as exc:  # (with target_ci the number of chunks is open)
+        raise _store._stopped(exc, "risk", computed + reused, total, out_path, show_total=False) from None
     finally:
         bar.close()
         if lock is not None:

@@ -32,7 +32,7 @@ from tqdm.auto import tqdm
 
 from . import _interrupts
 from . import _sweep as _store
-from ._errors import ArgumentError, SweepInterrupted, Terminated
+from ._errors import ArgumentError, Terminated
 from ._hurwitz import map_devices
 from ._jit import compiled_for
 from ._metrics import steady_amplitude
@@ -714,12 +714,7 @@ class _RolloutStore:
                 parts.append(data)
                 bar.update(1)
         except (KeyboardInterrupt, Terminated) as exc:
-            where = (f"; they are saved in {self.path}: run the same command again to resume from them"
-                     if self.path is not None else "")
-            text = f"rollout stopped: {len(parts)} of {total} chunks finished{where}"
-            if isinstance(exc, Terminated):
-                raise Terminated(text) from None
-            raise SweepInterrupted(text, finished=len(parts), total=total) from None
+            raise _store._stopped(exc, "rollout", len(parts), total, self.path) from None
         finally:
             bar.close()
             if self.lock is not None:

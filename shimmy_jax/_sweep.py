@@ -460,6 +460,17 @@ def _digest(data: dict, fields: tuple[str, ...] = _FIELDS) -> np.ndarray:
     return np.frombuffer(h.digest(), dtype=np.uint8)
 
 
+def _stopped(exc, what: str, finished: int, total: int, out_path, rerun: str = "command", show_total: bool = True):
+    """The exception that ends a chunked run stopped by `exc` (SIGINT or SIGTERM): it says how many chunks
+    finished and, with a chunk store, where they are and how to resume. Shared by sweep, risk and rollout."""
+    where = (f"; they are saved in {out_path}: run the same {rerun} again to resume from them"
+             if out_path is not None else "")
+    text = f"{what} stopped: {finished}{f' of {total}' if show_total else ''} chunks finished{where}"
+    if isinstance(exc, Terminated):
+        return Terminated(text)
+    return SweepInterrupted(text, finished=finished, total=total)
+
+
 def _chunk_path(out_dir: Path, k: int) -> Path:
     return out_dir / f"chunk_{k:06d}.npz"
 
@@ -827,12 +838,7 @@ def sweep(
                     parts.append({f: np.asarray(out[f]) for f in _FIELDS})
                 finish_chunk(k, {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS})
     except (KeyboardInterrupt, Terminated) as exc:
-        where = (f"; they are saved in {out_path}: run the same sweep again to resume from them"
-                 if out_path is not None else "")
-        text = f"sweep stopped: {len(done)} of {n_chunks} chunks finished{where}"
-        if isinstance(exc, Terminated):
-            raise Terminated(text) from None
-        raise SweepInterrupted(text, finished=len(done), total=n_chunks) from None
+        raise _stopped(exc, "sweep", len(done), n_chunks, out_path, rerun="sweep") from None
     finally:
         bar.close()
         if lock is not None:

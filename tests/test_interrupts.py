@@ -1,9 +1,11 @@
 """Long simulations run in segments: same result as one solve, and SIGINT / SIGTERM stop them at once."""
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -82,24 +84,30 @@ def _long_xla_loop():
     return f, x, int(min(3.0 / max(per_iter, 1e-10), 2**31 - 1))  # about 3 s
 
 
-def test_call_honours_sigint_while_xla_computes():
-    """A signal raises in the waiting thread within a fraction of a second, not when XLA returns."""
-    import threading
-
+@contextlib.contextmanager
+def _sigint_after(delay_s: float):
+    """The command line's handlers installed, and SIGINT sent to this process `delay_s` from now."""
     from shimmy_jax import _interrupts
 
-    f, x, n = _long_xla_loop()
     restore = _interrupts.install()
-    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
-    t0 = time.monotonic()
+    timer = threading.Timer(delay_s, os.kill, (os.getpid(), signal.SIGINT))
     try:
         timer.start()
-        with pytest.raises(KeyboardInterrupt):
-            _interrupts.call(f, x, n)
-        waited = time.monotonic() - t0
+        yield
     finally:
         timer.cancel()
         restore()
+
+
+def test_call_honours_sigint_while_xla_computes():
+    """A signal raises in the waiting thread within a fraction of a second, not when XLA returns."""
+    from shimmy_jax import _interrupts
+
+    f, x, n = _long_xla_loop()
+    t0 = time.monotonic()
+    with _sigint_after(0.3), pytest.raises(KeyboardInterrupt):
+        _interrupts.call(f, x, n)
+    waited = time.monotonic() - t0
     assert waited < 1.5
     assert _interrupts.pending() == signal.SIGINT
 
@@ -107,23 +115,14 @@ def test_call_honours_sigint_while_xla_computes():
 def test_run_command_honours_sigint_outside_call_and_keeps_the_commands_own_message():
     """A command computing on its own thread (not through `call`: a compilation, say) is left at once;
     one that stops at its next check raises its own interrupt, whose message says what it saved."""
-    import threading
-
     from shimmy_jax import _interrupts
     from shimmy_jax._errors import SweepInterrupted
 
     f, x, n = _long_xla_loop()
-    restore = _interrupts.install()
-    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
     t0 = time.monotonic()
-    try:
-        timer.start()
-        with pytest.raises(KeyboardInterrupt) as err:
-            _interrupts.run_command(lambda: jax.block_until_ready(f(x, n)))
-        waited = time.monotonic() - t0
-    finally:
-        timer.cancel()
-        restore()
+    with _sigint_after(0.3), pytest.raises(KeyboardInterrupt) as err:
+        _interrupts.run_command(lambda: jax.block_until_ready(f(x, n)))
+    waited = time.monotonic() - t0
     assert waited < 0.3 + _interrupts.GRACE_S + 0.5 and not isinstance(err.value, SweepInterrupted)
 
     def polite():
@@ -134,15 +133,8 @@ def test_run_command_honours_sigint_outside_call_and_keeps_the_commands_own_mess
                 raise SweepInterrupted("3 chunks saved", finished=3, total=9) from None
             time.sleep(0.01)
 
-    restore = _interrupts.install()
-    timer = threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT))
-    try:
-        timer.start()
-        with pytest.raises(SweepInterrupted, match="3 chunks saved"):
-            _interrupts.run_command(polite)
-    finally:
-        timer.cancel()
-        restore()
+    with _sigint_after(0.3), pytest.raises(SweepInterrupted, match="3 chunks saved"):
+        _interrupts.run_command(polite)
     assert _interrupts.run_command(lambda a, b: a + b, 2, 3) == 5
     with pytest.raises(ZeroDivisionError):
         _interrupts.run_command(lambda: 1 / 0)

@@ -401,26 +401,16 @@ np.savez(sys.argv[1], **out)
 
 
 @pytest.mark.slow
-def test_risk_on_several_devices_equals_one_device(tmp_path):
+def test_risk_on_several_devices_equals_one_device(run_script):
     """On 3 of 4 CPU devices (a subprocess: the device count is set before JAX starts) the counts and the
     drivers are those of one device; chunks stored on 3 devices are reused on 2; the amplitude measure
     on 2 devices counts the same runs."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
-    path = tmp_path / "out.npz"
-    done = subprocess.run([sys.executable, "-c", _DEVICES_SCRIPT, str(path), str(tmp_path / "store")], env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
-    with np.load(path) as z:
-        np.testing.assert_array_equal(z["counts-3"], z["counts-1"])
-        assert 0 < z["counts-1"].max() < 250  # some sets shimmy somewhere, not all
-        np.testing.assert_allclose(z["drivers-3"], z["drivers-1"], rtol=1e-12, atol=1e-15)
-        np.testing.assert_array_equal(z["reused"], [0, 3])
-        np.testing.assert_array_equal(z["amplitude-2"], z["amplitude-1"])
+    z = run_script(_DEVICES_SCRIPT)
+    np.testing.assert_array_equal(z["counts-3"], z["counts-1"])
+    assert 0 < z["counts-1"].max() < 250  # some sets shimmy somewhere, not all
+    np.testing.assert_allclose(z["drivers-3"], z["drivers-1"], rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(z["reused"], [0, 3])
+    np.testing.assert_array_equal(z["amplitude-2"], z["amplitude-1"])
 
 
 def test_bad_devices_refused(calibrated):

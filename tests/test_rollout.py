@@ -409,25 +409,14 @@ np.savez(sys.argv[1], **out)
 
 
 @pytest.mark.slow
-def test_rollout_on_several_devices_equals_one_device(tmp_path):
+def test_rollout_on_several_devices_equals_one_device(run_script):
     """On 3 of 4 CPU devices (a subprocess: the device count is set before JAX starts) every run equals
     the one-device run; chunks stored on 3 devices are reused on 2."""
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    here = Path(__file__).resolve().parent
-    env = dict(os.environ, PYTHONPATH=f"{here.parent}{os.pathsep}{here}")
-    path = tmp_path / "out.npz"
-    done = subprocess.run([sys.executable, "-c", _DEVICES_SCRIPT, str(path), str(tmp_path / "store")], env=env,
-                          capture_output=True, text=True, timeout=300)
-    assert done.returncode == 0, done.stderr[-3000:]
-    with np.load(path) as z:
-        np.testing.assert_array_equal(z["amp-3"], z["amp-1"])
-        np.testing.assert_array_equal(z["steps-3"], z["steps-1"])
-        np.testing.assert_array_equal(z["ys-3"], z["ys-1"])
-        np.testing.assert_array_equal(z["reused"], [0, 2])
+    z = run_script(_DEVICES_SCRIPT)
+    np.testing.assert_array_equal(z["amp-3"], z["amp-1"])
+    np.testing.assert_array_equal(z["steps-3"], z["steps-1"])
+    np.testing.assert_array_equal(z["ys-3"], z["ys-1"])
+    np.testing.assert_array_equal(z["reused"], [0, 2])
 
 
 _RESUME_ARGV = ["rollout", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--v0-kmh", "150",
