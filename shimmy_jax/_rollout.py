@@ -8,9 +8,10 @@ dq/dt = V(t) q'(x(t)), as the spec's "Changing speed" section requires; every ot
 equations (gyroscopic coefficient, tire lag) is V(t) too. With a constant profile the adapter
 returns exactly the value the model would have read (x = V0 t), so the vector field is unchanged.
 
-`rollout` checks its arguments eagerly, then solves every (profile, realisation, parameter set)
-lane in one `jax.vmap` of a Diffrax Dopri5 solve with a PID step-size controller (the solver of
-`simulate`), and measures per lane the peak |psi| and the onset and decay of shimmy.
+`rollout` checks its arguments eagerly, then solves the (profile, realisation, parameter set)
+lanes in chunks, each one `jax.vmap` of a Diffrax Dopri5 solve with a PID step-size controller (the
+solver of `simulate`), measures per lane the peak |psi| and the onset and decay of shimmy, and keeps
+only the histories asked for; finished chunks can be kept on disk (the chunk store of `sweep`).
 """
 
 from __future__ import annotations
