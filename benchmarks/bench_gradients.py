@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 import shimmy_jax as sj
-from shimmy_jax._gradients import (
+from shimmy_jax.simulation._gradients import (
     STIFFNESS_DAMPING,
     AmplitudeSettings,
     _amplitude_core,

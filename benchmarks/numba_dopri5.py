@@ -9,7 +9,7 @@ the sweep's "vmap" strategy does with `diffrax.Dopri5()` and the default
 
 * the Butcher tableau, the dense-output coefficients and the error order are read from diffrax
   at import time (nothing retyped);
-* first step: `shimmy_jax._fused.DT0` (0.01 s), the step `diffeqsolve(..., dt0=None)` tries first;
+* first step: `shimmy_jax.simulation._fused.DT0` (0.01 s), the step `diffeqsolve(..., dt0=None)` tries first;
 * error norm: RMS over the 9 states of y_error / (atol + max(|y0|, |y1|) rtol); a step is accepted
   when it is below 1; the next step is (t1 - t0) * clip(0.9 err^(-1/error_order)) within
   [1, 10] after an accepted step and [0.2, 0.9] after a rejected one;
@@ -18,7 +18,7 @@ the sweep's "vmap" strategy does with `diffrax.Dopri5()` and the default
 * FSAL; the step limit counts accepted and rejected steps;
 * psi on the final window's grid from Dopri5's dense output (diffrax's
   FourthOrderPolynomialInterpolation), sampled on each accepted step for the grid times up to its
-  end, and reduced on the fly to `shimmy_jax._metrics.steady_amplitude` (no trajectory stored);
+  end, and reduced on the fly to `shimmy_jax.simulation._metrics.steady_amplitude` (no trajectory stored);
 * a lane stops when it leaves its bounds (|psi| or |delta| > pi/2, or a non-finite state).
 
 Run `python benchmarks/numba_dopri5.py` for the standard sweep (1000 speeds, all CPU cores) and its
@@ -36,7 +36,7 @@ import diffrax
 import numba
 import numpy as np
 
-from shimmy_jax import _fused
+from shimmy_jax.simulation import _fused
 
 # ----- Dopri5 as diffrax defines it -----------------------------------------------------------------
 _TABLEAU = diffrax.Dopri5.tableau

@@ -4,7 +4,7 @@ Run as a script (`python studies/classical_models.py --out DIR [--quick] [--forc
 `shimmy-jax reproduce --only classical_models --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("classical_models"))
+    raise SystemExit(study_script("classical_models"))

@@ -4,7 +4,7 @@ Run as a script (`python studies/critical_speeds_table.py --out DIR [--quick] [-
 `shimmy-jax reproduce --only critical_speeds_table --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("critical_speeds_table"))
+    raise SystemExit(study_script("critical_speeds_table"))

@@ -4,7 +4,7 @@ Run as a script (`python studies/damper_tuning.py --out DIR [--quick] [--force]`
 `shimmy-jax reproduce --only damper_tuning --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("damper_tuning"))
+    raise SystemExit(study_script("damper_tuning"))

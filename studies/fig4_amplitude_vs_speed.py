@@ -4,7 +4,7 @@ Run as a script (`python studies/fig4_amplitude_vs_speed.py --out DIR [--quick] 
 `shimmy-jax reproduce --only fig4_amplitude_vs_speed --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("fig4_amplitude_vs_speed"))
+    raise SystemExit(study_script("fig4_amplitude_vs_speed"))

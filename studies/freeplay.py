@@ -4,7 +4,7 @@ Run as a script (`python studies/freeplay.py --out DIR [--quick] [--force]`) or 
 `shimmy-jax reproduce --only freeplay --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("freeplay"))
+    raise SystemExit(study_script("freeplay"))

@@ -4,7 +4,7 @@ Run as a script (`python studies/risk.py --out DIR [--quick] [--force]`) or as
 `shimmy-jax reproduce --only risk --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("risk"))
+    raise SystemExit(study_script("risk"))

@@ -4,7 +4,7 @@ Run as a script (`python studies/rollout.py --out DIR [--quick] [--force]`) or a
 `shimmy-jax reproduce --only rollout --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("rollout"))
+    raise SystemExit(study_script("rollout"))

@@ -4,7 +4,7 @@ Run as a script (`python studies/stability_maps.py --out DIR [--quick] [--force]
 `shimmy-jax reproduce --only stability_maps --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("stability_maps"))
+    raise SystemExit(study_script("stability_maps"))

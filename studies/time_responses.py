@@ -4,7 +4,7 @@ Run as a script (`python studies/time_responses.py --out DIR [--quick] [--force]
 `shimmy-jax reproduce --only time_responses --out DIR`.
 """
 
-from shimmy_jax.studies import main_script
+from shimmy_jax.cli import study_script
 
 if __name__ == "__main__":
-    raise SystemExit(main_script("time_responses"))
+    raise SystemExit(study_script("time_responses"))

@@ -27,5 +27,5 @@ def get_model(name: str, **options) -> GearModel:
     from .._errors import ArgumentError
 
     if name not in MODELS:
-        raise ArgumentError("--model", name, " | ".join(MODELS))
+        raise ArgumentError("model", name, " | ".join(MODELS))
     return MODELS[name](**options)

@@ -17,8 +17,8 @@ import jax.numpy as jnp
 from jaxtyping import Array, Float
 
 from .._errors import ArgumentError
-from .._params import Parameters, check_arg
-from .._runway import Runway
+from ._params import Parameters, check_arg
+from ._runway import Runway
 
 __all__ = ["GearModel", "MAX_SPEED"]
 

@@ -48,8 +48,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._params import G_STANDARD, Parameters, ParamInfo
 from ._base import GearModel
+from ._params import G_STANDARD, Parameters, ParamInfo
 
 __all__ = ["NLG5", "NLG5Params", "VARIANTS", "NONLINEAR_KEYS", "dead_zone", "freeplay_slope"]
 

@@ -26,8 +26,8 @@ from typing import ClassVar
 import jax.numpy as jnp
 from jaxtyping import Array
 
-from .._params import Parameters, ParamInfo
 from ._base import GearModel
+from ._params import Parameters, ParamInfo
 from ._tire import aligning_shape, side_force, slip_angle
 
 __all__ = ["Somieski", "SomieskiParams"]

@@ -41,8 +41,8 @@ import optimistix as optx
 from jaxtyping import Array, Float
 
 from .._errors import ParameterError
-from .._params import Parameters, ParamInfo
 from ._base import GearModel
+from ._params import Parameters, ParamInfo
 from ._tire import aligning_shape, side_force, slip_angle
 
 __all__ = ["Thota7", "Thota7Params", "strut_bending_equilibrium"]

@@ -43,14 +43,5 @@ def get(name: str):
     from .._errors import ArgumentError
 
     if name not in available():
-        raise ArgumentError("--only", name, ", ".join(available()))
+        raise ArgumentError("study", name, ", ".join(available()))
     return importlib.import_module(f"{__name__}.{name}")
-
-
-def main_script(name: str) -> int:
-    """Entry point of the `studies/NAME.py` scripts: `python studies/NAME.py [--out DIR] [--quick]`."""
-    import sys
-
-    from ..cli import main
-
-    return main(["reproduce", "--only", name, *sys.argv[1:]])

@@ -52,7 +52,7 @@ def paper_params(M_s: float = 1000.0):
     paper's unstable bands, docs/calibration.md) with the load rule F_z = M_s g, for the
     sprung mass given here (kg).
     """
-    from .._presets import preset
+    from ..models._presets import preset
 
     return preset("paper-calibrated").replace(M_s=M_s).with_load_rule()
 

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._plotting import plt, save_figure
+from ..plot._base import plt, save_figure
 from ._common import StudyResult, write_csv
 
 NAME = "classical_models"
@@ -30,7 +30,7 @@ def _curve_points(crit, loads):
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import Somieski, SomieskiParams, Thota7, Thota7Params, hopf_curve
-    from .._cycles import continue_cycles
+    from ..analysis._cycles import continue_cycles
 
     t0 = time.perf_counter()
     out = Path(out)

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._plotting import plt, save_figure
+from ..plot._base import plt, save_figure
 from ._common import StudyResult, describe, paper_params, write_csv
 
 NAME = "damper_tuning"

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._plotting import plt, save_figure
+from ..plot._base import plt, save_figure
 from ._common import StudyResult, describe, paper_params, write_csv
 
 NAME = "fig4_amplitude_vs_speed"
@@ -31,7 +31,7 @@ def _band(speeds, amp, threshold=THRESHOLD):
 
 def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
     from .. import NLG5, RoughRunway, critical_speeds, sweep
-    from .._cycles import continue_cycles
+    from ..analysis._cycles import continue_cycles
 
     t0 = time.perf_counter()
     out = Path(out)

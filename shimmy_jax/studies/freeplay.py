@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._plotting import plt, save_figure
+from ..plot._base import plt, save_figure
 from ._common import StudyResult, write_csv
 
 NAME = "freeplay"
@@ -49,7 +49,7 @@ def _max_over_speed(amp):
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import NLG5 as Model
     from .. import NLG5Params, critical_speeds, sweep
-    from .._cycles import continue_cycles
+    from ..analysis._cycles import continue_cycles
 
     t0 = time.perf_counter()
     out = Path(out)

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._plotting import save_figure
+from ..plot._base import save_figure
 from ._common import StudyResult, describe, paper_params, write_csv
 
 NAME = "risk"
@@ -29,9 +29,9 @@ def _specs(p, c_nominal=None):
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import NLG5
-    from .._plot_risk import plot_risk
-    from .._risk import risk, tune_damper_risk
-    from .._uncertain import parse_uncertain
+    from ..design._risk import risk, tune_damper_risk
+    from ..design._uncertain import parse_uncertain
+    from ..plot._risk import plot_risk
 
     t0 = time.perf_counter()
     out = Path(out)

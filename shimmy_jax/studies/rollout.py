@@ -19,8 +19,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._plotting import plt, save_figure
-from .._simulate import STATUS_NAMES
+from ..plot._base import plt, save_figure
+from ..simulation._simulate import STATUS_NAMES
 from ._common import StudyResult, write_csv
 
 NAME = "rollout"
@@ -64,8 +64,8 @@ def entry_exit(speeds, sigma, v0: float, decel, threshold: float = THRESHOLD, ps
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import NLG5, LinearSpeed, continue_cycles, linear_speed, preset, rollout
-    from .._rollout import frozen_band
-    from .._stability import spectral_abscissa
+    from ..analysis._stability import spectral_abscissa
+    from ..simulation._rollout import frozen_band
 
     t0 = time.perf_counter()
     out = Path(out)

@@ -20,8 +20,8 @@ TITLE = "Stability maps and root locus"
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import NLG5, critical_speeds, hopf_curve, root_locus, stability_map
-    from .._plot_stability import plot_root_locus, plot_stability_map
-    from .._plotting import save_figure
+    from ..plot._base import save_figure
+    from ..plot._stability import plot_root_locus, plot_stability_map
 
     t0 = time.perf_counter()
     out = Path(out)

@@ -12,7 +12,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .._plotting import plt, save_figure
+from ..plot._base import plt, save_figure
 from ._common import StudyResult, describe, paper_params, write_csv
 
 NAME = "time_responses"

@@ -1,0 +1,245 @@
+"""Stability of many parameter sets on a speed grid without eigenvalues: characteristic polynomials and Routh.
+
+The straight run of a parameter set at speed V is stable when every eigenvalue of the linearised
+matrix J(V) has a negative real part. Deciding that for 10^5 sets at 100 speeds by eigenvalues
+(10^7 decompositions) takes minutes; deciding it from the characteristic polynomial takes seconds:
+
+1. **J is affine in V for these models.** In `nlg5` the speed enters only the gyroscopic
+   coefficient (I_p / l_g)(V / R) and the tire-lag row (V / sigma, V psi), so J(V) = A + V B. Then
+   every coefficient of det(s I - J(V)) is a polynomial in V of degree <= n (n states; <= rank B,
+   3 for nlg5), so it is known everywhere from its values at n + 1 Chebyshev nodes in
+   [v_min, v_max] (barycentric interpolation, Lebesgue constant about 2.5: no loss of accuracy).
+   Whether J is affine is checked for every set (J at the nodes against the line through the
+   end nodes, to 1e-9 of max |J|); a chunk holding a set that is not is decided directly at every
+   grid speed instead (same method, one polynomial per speed), so any model gives the right answer.
+2. **Characteristic polynomial without eigenvalues.** Householder reduction to upper Hessenberg
+   form H (orthogonal, backward stable), then La Budde's recurrence on the leading principal
+   submatrices of H, p_k(s) = (s - h_kk) p_{k-1}(s) - sum_i h_ik (prod_{j=i+1..k} h_j,j-1) p_{i-1}(s),
+   O(n^3) per matrix, written as fixed-shape array code that XLA vectorises over the batch.
+3. **Routh-Hurwitz.** With s scaled by |p(0)|^(1/n) (so that the coefficients are balanced), the
+   polynomial is Hurwitz iff every element of the first column of its Routh array is > 0. A set is
+   counted unstable at a speed where any is <= 0 (a marginal set, measure zero, counts as unstable),
+   and where the polynomial is not finite or the equilibrium solve failed (reported beside it).
+
+Agreement with the eigenvalue route is tested on every (set, speed) away from the margin
+(tests/design/test_risk.py); cost and memory in docs/performance.md ("Risk under uncertainty").
+"""
+
+from __future__ import annotations
+
+import equinox as eqx
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ._stability import _FLAT, straight_running
+
+__all__ = ["chebyshev_nodes", "barycentric_matrix", "hessenberg", "charpoly_hessenberg", "charpoly",
+           "routh_hurwitz_stable", "unstable_grid", "map_devices"]
+
+AFFINE_RTOL = 1e-9
+"""Relative tolerance (of max |J|) of the check that J(V) is affine in V."""
+
+
+def chebyshev_nodes(lo: float, hi: float, m: int) -> np.ndarray:
+    """The m Chebyshev points of the first kind in [lo, hi], decreasing."""
+    j = np.arange(m)
+    return 0.5 * (lo + hi) + 0.5 * (hi - lo) * np.cos(np.pi * (j + 0.5) / m)
+
+
+def barycentric_matrix(nodes: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The (len(x), len(nodes)) matrix taking values at Chebyshev nodes (first kind) to the interpolant at x."""
+    m = nodes.size
+    j = np.arange(m)
+    w = (-1.0) ** j * np.sin(np.pi * (j + 0.5) / m)
+    d = x[:, None] - nodes[None, :]
+    exact = d == 0.0
+    L = w / np.where(exact, 1.0, d)
+    L = L / np.sum(L, axis=1, keepdims=True)
+    rows = np.any(exact, axis=1)
+    L[rows] = exact[rows].astype(np.float64)
+    return L
+
+
+def hessenberg(A: jnp.ndarray) -> jnp.ndarray:
+    """Upper Hessenberg form of a batch of square matrices (..., n, n) by Householder reflections."""
+    A = jnp.asarray(A)
+    n = A.shape[-1]
+    for k in range(n - 2):
+        x = A[..., k + 1:, k]
+        norm = jnp.linalg.norm(x, axis=-1)
+        alpha = -jnp.where(x[..., 0] >= 0, 1.0, -1.0) * norm
+        v = x.at[..., 0].add(-alpha)
+        vn = jnp.sum(v * v, axis=-1, keepdims=True)
+        v = jnp.where(vn > 0, v / jnp.sqrt(jnp.where(vn > 0, vn, 1.0)), 0.0)  # x = 0: nothing to reflect
+        rows = A[..., k + 1:, :]
+        rows = rows - 2.0 * v[..., :, None] * jnp.einsum("...i,...ij->...j", v, rows)[..., None, :]
+        A = A.at[..., k + 1:, :].set(rows)
+        cols = A[..., :, k + 1:]
+        cols = cols - 2.0 * jnp.einsum("...ij,...j->...i", cols, v)[..., :, None] * v[..., None, :]
+        A = A.at[..., :, k + 1:].set(cols)
+    return A
+
+
+def charpoly_hessenberg(H: jnp.ndarray) -> jnp.ndarray:
+    """Coefficients of det(s I - H) for upper Hessenberg H (..., n, n), ascending powers, shape (..., n + 1).
+
+    La Budde's recurrence; the leading coefficient is 1.
+    """
+    H = jnp.asarray(H)
+    n = H.shape[-1]
+    batch = H.shape[:-2]
+
+    def pad(p, width):
+        return jnp.concatenate([p, jnp.zeros(batch + (width - p.shape[-1],), p.dtype)], -1)
+
+    P = [jnp.ones(batch + (1,), H.dtype)]
+    for k in range(1, n + 1):
+        prev = P[k - 1]
+        shifted = jnp.concatenate([jnp.zeros(batch + (1,), H.dtype), prev], -1)  # s p_{k-1}
+        new = shifted - H[..., k - 1, k - 1, None] * pad(prev, k + 1)
+        prod = jnp.ones(batch, H.dtype)
+        for i in range(k - 1, 0, -1):
+            prod = prod * H[..., i, i - 1]
+            new = new - (H[..., i - 1, k - 1] * prod)[..., None] * pad(P[i - 1], k + 1)
+        P.append(new)
+    return P[n]
+
+
+def charpoly(A: jnp.ndarray) -> jnp.ndarray:
+    """Coefficients of det(s I - A) for a batch (..., n, n), ascending powers, leading coefficient 1."""
+    return charpoly_hessenberg(hessenberg(A))
+
+
+def routh_hurwitz_stable(c: jnp.ndarray) -> jnp.ndarray:
+    """True where the monic polynomial with ascending coefficients c (..., n + 1) has every root in Re s < 0.
+
+    The variable is scaled first, s = w s' with w = |c_0|^(1/n) (a geometric mean of the root magnitudes),
+    so that the Routh array holds numbers of order one.
+    """
+    n = c.shape[-1] - 1
+    c0 = jnp.abs(c[..., 0])
+    w = jnp.where(c0 > 0, c0 ** (1.0 / n), 1.0)
+    c = c * w[..., None] ** (jnp.arange(n + 1) - n)
+    a = c[..., ::-1]  # descending: a_0 = 1, a_1, ..., a_n
+    m = (n + 2) // 2
+
+    def row(start):
+        r = a[..., start::2]
+        return jnp.concatenate([r, jnp.zeros(r.shape[:-1] + (m - r.shape[-1],), r.dtype)], -1)
+
+    r0, r1 = row(0), row(1)
+    ok = (r0[..., 0] > 0) & (r1[..., 0] > 0)
+    for _ in range(n - 1):
+        pivot = r1[..., :1]
+        safe = jnp.where(pivot == 0, 1.0, pivot)  # a zero pivot has already made `ok` false
+        r2 = jnp.concatenate([r0[..., 1:] - r0[..., :1] / safe * r1[..., 1:],
+                              jnp.zeros(r0.shape[:-1] + (1,), r0.dtype)], -1)
+        ok = ok & (r2[..., 0] > 0)
+        r0, r1 = r1, r2
+    return ok & jnp.all(jnp.isfinite(c), axis=-1)
+
+
+def _jacobian(model, params, v):
+    y_eq, ok = straight_running(model, params, v)
+    J = jax.jacfwd(lambda y: model.rhs(0.0, y, params, v, _FLAT))(y_eq)
+    return J, ok
+
+
+@eqx.filter_jit
+def _affine_core(model, params, nodes, interp):
+    """Per set: unstable at each grid speed (interpolated polynomials), affine check, equilibrium ok."""
+    J, ok = jax.vmap(lambda p: jax.vmap(lambda v: _jacobian(model, p, v))(nodes))(params)  # (N, m, n, n)
+    t = (nodes - nodes[0]) / (nodes[-1] - nodes[0])
+    line = J[:, :1] + t[None, :, None, None] * (J[:, -1:] - J[:, :1])
+    scale = jnp.max(jnp.abs(J), axis=(1, 2, 3))
+    affine = jnp.max(jnp.abs(J - line), axis=(1, 2, 3)) <= AFFINE_RTOL * scale
+    c = charpoly(J)  # (N, m, n + 1)
+    cs = jnp.einsum("vk,nkc->nvc", interp, c)  # (N, n_v, n + 1)
+    stable = routh_hurwitz_stable(cs)
+    ok = jnp.all(ok, axis=1)
+    return ~stable | ~ok[:, None], affine, ok
+
+
+@eqx.filter_jit
+def _direct_core(model, params, speeds):
+    J, ok = jax.vmap(lambda p: jax.vmap(lambda v: _jacobian(model, p, v))(speeds))(params)
+    stable = routh_hurwitz_stable(charpoly(J))
+    return ~stable | ~ok, jnp.all(ok, axis=1)
+
+
+def map_devices(fn, params, *args, devices=None):
+    """`fn(piece, *args)` on each device's equal share of a flat batch of sets; outputs joined on the host.
+
+    Each device gets its own contiguous share of the set axis (the batch padded with copies of its
+    first set to a whole number of sets per device, the padding cut from the outputs) and its own call,
+    dispatched before any result is read, so the devices work at the same time. No computation
+    spans two devices: a program partitioned over several CPU devices (a `NamedSharding` of the
+    set axis) was seen to hang XLA:CPU for ever with every thread idle, on 2 devices of 2 cores.
+
+    Args:
+        fn: a jitted function of (params piece, *args) returning arrays (or a tuple of arrays) whose
+            first axis is the set axis.
+        params: a flat batch of parameter sets (host or device arrays, every field of shape (N,)), or
+            any pytree of arrays with the same leading axis N (a rollout's lane indices).
+        *args: further arguments, the same on every device (arrays are copied to each device).
+        devices: JAX devices; None or one device runs a single call (on the default device for None).
+
+    Returns:
+        `fn`'s outputs as NumPy arrays, the shares concatenated in order.
+    """
+    devices = [] if devices is None else list(devices)
+    if len(devices) <= 1:
+        if devices:
+            params, args = jax.device_put((params, args), devices[0])
+        return jax.tree_util.tree_map(np.asarray, fn(params, *args))
+    n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
+    share = -(-n // len(devices))
+    sel = np.concatenate([np.arange(n), np.zeros(share * len(devices) - n, np.int64)])
+    outs = []
+    for i, d in enumerate(devices):
+        piece = jax.tree_util.tree_map(lambda a, i=i: np.asarray(a)[sel[i * share:(i + 1) * share]], params)
+        outs.append(fn(*jax.device_put((piece, *args), d)))
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate([np.asarray(x) for x in xs])[:n], *outs)
+
+
+def _bucket(n: int, smallest: int) -> int:
+    return max(smallest, 1 << max(0, int(n) - 1).bit_length())
+
+
+def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each set's straight run is unstable at each speed (max Re lambda > 0), without eigenvalues.
+
+    The batch is padded to a power of two of sets (at least 64) and the grid to a multiple of 16 speeds
+    (repeating the last), so that runs of similar sizes share one compiled program.
+
+    Args:
+        model: the gear model.
+        params: a flat batch of parameter sets, every field of shape (N,).
+        speeds: the speed grid, m/s, 1-D, every speed > 0.
+        devices: JAX devices to share the sets among (`map_devices`: one call per device on its
+            share); None or one device runs on the default device. Every set is computed on its
+            own, so the answer does not depend on the devices.
+
+    Returns:
+        (unstable, ok): booleans of shape (N, n_speeds), and (N,) False where an equilibrium solve
+        failed (such a set is counted unstable at every speed).
+    """
+    speeds = np.asarray(speeds, np.float64)
+    n_sets = int(np.shape(getattr(params, params.keys()[0]))[0])
+    n_pad = _bucket(n_sets, 64)
+    sel = np.concatenate([np.arange(n_sets), np.zeros(n_pad - n_sets, np.int64)])
+    padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params)
+    n_v = speeds.size
+    grid = np.concatenate([speeds, np.full(-(-n_v // 16) * 16 - n_v, speeds[-1])])
+    n = model.n_states
+    lo, hi = float(speeds.min()), float(speeds.max())
+    if hi > lo:
+        nodes = chebyshev_nodes(lo, hi, n + 1)
+        interp = barycentric_matrix(nodes, grid)
+        unstable, affine, ok = map_devices(lambda p, a, b: _affine_core(model, p, a, b), padded, nodes, interp,
+                                           devices=devices)
+        if bool(np.all(affine[:n_sets])):
+            return unstable[:n_sets, :n_v], ok[:n_sets]
+    unstable, ok = map_devices(lambda p, g: _direct_core(model, p, g), padded, grid, devices=devices)
+    return unstable[:n_sets, :n_v], ok[:n_sets]

@@ -1,0 +1,323 @@
+"""Options and helpers shared by every `shimmy-jax` subcommand."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import os
+import sys
+import tempfile
+import tomllib
+from pathlib import Path
+
+import numpy as np
+
+from .._errors import ArgumentError, ParameterError
+
+__all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax",
+           "load_model_and_params", "prepare_out", "atomic_path", "write_text", "dumps_json", "write_json",
+           "finite_or_none", "check_memory", "translate_errors", "one_cpu_device"]
+
+
+# ----- shared options ----------------------------------------------------------------------
+def add_model_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("model and parameters")
+    g.add_argument("--model", default="nlg5", help="gear model (default: nlg5, the paper's five-DOF gear)")
+    g.add_argument("--variant", default=None, choices=("reference", "printed"),
+                   help="nlg5 only: the spec's reference form (default) or the paper's printed equations")
+    g.add_argument("--preset", metavar="NAME", default=None,
+                   help="start from a shipped parameter preset instead of the defaults (paper-calibrated)")
+    g.add_argument("--params", metavar="FILE", help="TOML parameter file (SI units); unset keys keep their defaults")
+    g.add_argument("--set", metavar="KEY=VALUE", action="append", default=[],
+                   help="override one parameter (SI units), repeatable, e.g. --set K_psi=20000")
+    g.add_argument("--load-rule", action="store_true",
+                   help="apply the paper's load rule F_z = M_s g (g = 9.81 m/s^2) after --params and --set")
+
+
+def add_out_options(p: argparse.ArgumentParser, default: str | None) -> None:
+    """--out DIR (optional where default is None) and --force."""
+    text = f"output directory (default: {default})" if default else "output directory (default: none, print only)"
+    p.add_argument("--out", metavar="DIR", default=default, help=text)
+    p.add_argument("--force", action="store_true", help="overwrite files that already exist in DIR")
+
+
+def add_devices_option(group, help: str | None = None) -> None:
+    """--devices N: how many devices a batched command runs on (CPU: one per core by default)."""
+    group.add_argument("--devices", default=None, metavar="N",
+                       help=help or "devices to run on: on CPU, N CPU devices, each solving its own blocks of runs "
+                                    "(default: one per core); on a GPU machine, the first N GPUs (default: all)")
+
+
+def _devices_count(args) -> int | None:
+    value = getattr(args, "devices", None)
+    if value is None:
+        return None
+    try:
+        n = int(str(value))
+    except ValueError:
+        n = None
+    if n is None or n < 1 or str(value).strip() != str(n):
+        raise ArgumentError("--devices", value, "an integer >= 1 (devices to run on)")
+    return n
+
+
+def cache_dir() -> Path:
+    """The directory of JAX's persistent compilation cache for the command line."""
+    base = os.environ.get("SHIMMY_JAX_CACHE_DIR")
+    if base:
+        return Path(base)
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "shimmy_jax" / "jax"
+
+
+def configure_jax(args) -> None:
+    """Sets up JAX for a command, before it starts its backend: CPU devices and the compilation cache.
+
+    As many CPU devices as `--devices` asks (default: one per core), so that a sweep runs blocks of
+    runs on every core; and JAX's persistent compilation cache under the user's cache directory
+    (`cache_dir`), so that a second run of any command starts warm, unless `--no-cache`. Where the
+    backend has already started (the command line called from Python), the devices stay as they are
+    and an explicit `--devices` that differs is refused.
+    """
+    import jax
+
+    n = _devices_count(args)
+    from jax._src import xla_bridge
+
+    if not xla_bridge.backends_are_initialized():
+        jax.config.update("jax_num_cpu_devices", n or os.cpu_count() or 1)
+    elif n is not None and jax.default_backend() == "cpu" and len(jax.devices()) < n:
+        raise ArgumentError("--devices", n, f"at most {len(jax.devices())} (JAX started with that many CPU devices "
+                            "before this command: set jax_num_cpu_devices before JAX starts)")
+    if not getattr(args, "no_cache", False):
+        path = cache_dir()
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError:
+            return  # no cache where none can be written: every command still works, it compiles
+        jax.config.update("jax_compilation_cache_dir", str(path))
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+def sweep_devices(args):
+    """The devices a batched command runs on: the first `--devices` of `jax.devices()`, or all (None)."""
+    import jax
+
+    n = _devices_count(args)
+    if n is None:
+        return None
+    devices = jax.devices()
+    if n > len(devices):
+        raise ArgumentError("--devices", n, f"at most {len(devices)} ({jax.default_backend()} devices here)")
+    return devices[:n]
+
+
+def one_cpu_device(args):
+    """`--devices`, or by default one device on CPU and every device elsewhere, for commands whose chunks
+    XLA already spreads over every core of one CPU device (risk: 10^5 samples x 100 speeds took 12.1 s on
+    one CPU device and 12.8 s shared among two, docs/performance.md; rollouts)."""
+    import jax
+
+    devices = sweep_devices(args)
+    if devices is None and jax.default_backend() == "cpu":
+        devices = jax.devices()[:1]
+    return devices
+
+
+# Library argument names of the shared options -> their flags.
+SHARED_FLAGS = {"model": "--model", "preset": "--preset", "params_file": "--params", "overrides": "--set"}
+
+
+def load_model_and_params(args):
+    """The model and parameter set named by the shared options."""
+    with translate_errors(SHARED_FLAGS):
+        return _load_model_and_params(args)
+
+
+def _load_model_and_params(args):
+    from ..models import get_model
+
+    if args.variant is not None and args.model != "nlg5":
+        raise ArgumentError("--variant", args.variant, "only with --model nlg5 (the other models have no variants)")
+    options = {"variant": args.variant or "reference"} if args.model == "nlg5" else {}
+    model = get_model(args.model, **options)
+    params = model.Params.defaults()
+    if getattr(args, "preset", None):
+        from ..models._presets import PRESETS, preset
+
+        if args.preset in PRESETS and PRESETS[args.preset][0] != model.name:
+            raise ArgumentError("--preset", args.preset, f"a preset of model '{model.name}'")
+        params = preset(args.preset)
+    if args.params:
+        params = model.Params.from_toml(args.params, base=params)
+        _refuse_batches(params, args.params)
+        _warn_unused_uncertain(args)
+    params = params.replace(**model.Params.parse_overrides(args.set))
+    if args.load_rule:
+        if not hasattr(params, "with_load_rule"):
+            raise ArgumentError("--load-rule", True, f"models with M_s and F_z (not '{model.name}')")
+        params = params.with_load_rule()
+    return model, params
+
+
+def _warn_unused_uncertain(args) -> None:
+    """A parameter file's [uncertain] table is read by `risk` and `tune-damper --max-risk` only: any other
+    command runs the nominal values, and says so rather than ignore the table silently."""
+    if args.command == "risk" or (args.command == "tune-damper" and getattr(args, "max_risk", None) is not None):
+        return
+    with open(args.params, "rb") as fh:
+        data = tomllib.load(fh)
+    if data.get("uncertain"):
+        print(f"shimmy-jax {args.command}: warning: the [uncertain] table of {args.params} is read only by "
+              "`risk` and `tune-damper --max-risk`; this command runs the nominal values", file=sys.stderr)
+
+
+def _refuse_batches(params, source: str) -> None:
+    """The command line runs one parameter set: an array value in a file is refused up front.
+
+    (Batches of parameter sets stay a library feature: `Parameters.from_dict` and `replace`
+    take arrays.)
+    """
+    for key in params.keys():
+        value = np.asarray(getattr(params, key))
+        if value.ndim:
+            raise ParameterError(key, value.tolist(), "a single number (SI units)",
+                                 f"in {source}: the command line runs one parameter set; batches of sets "
+                                 "are a library feature (Parameters.from_dict with arrays)")
+
+
+def prepare_out(out: str | None, names: list[str], force: bool, option: str = "--out") -> Path:
+    """Creates DIR, checks that it is writable, and refuses to overwrite `names` in it unless `force`.
+
+    Called after every other option has been checked and before anything is computed, so that a
+    bad output directory fails at once instead of after a solve.
+    """
+    if out is None or not str(out).strip():
+        raise ArgumentError(option, out, "a directory path (not empty; use '.' for the current directory)")
+    path = Path(out)
+    if path.exists() and not path.is_dir():
+        raise ArgumentError(option, out, "a directory (this path is a file)")
+    existing = [n for n in names if (path / n).exists()]
+    if existing and not force:
+        raise ArgumentError(option, out, "a directory without earlier results, or add --force",
+                            f"would overwrite {', '.join(existing)}")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ArgumentError(option, out, "a directory that can be created",
+                            f"{type(exc).__name__}: {exc.strerror or exc}") from None
+    try:
+        fd, probe = tempfile.mkstemp(dir=path, prefix=".shimmy-jax-probe-")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ArgumentError(option, out, "a writable directory",
+                            f"{type(exc).__name__}: {exc.strerror or exc}") from None
+    return path
+
+
+@contextlib.contextmanager
+def translate_errors(flags: dict[str, str], speed_flag: str | None = None):
+    """Re-raises a library `ParameterError` naming a library argument with the command-line flag.
+
+    `flags` maps argument names to flags; with `speed_flag` (a km/h option), a refused speed
+    `V` is reported as that flag with the value in km/h.
+    """
+    try:
+        yield
+    except ParameterError as exc:
+        if exc.key in flags:
+            raise type(exc)(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
+        if not isinstance(exc, ArgumentError):
+            raise
+        if speed_flag and exc.key == "V":
+            value = exc.value * 3.6 if isinstance(exc.value, (int, float)) else exc.value
+            accepted = exc.accepted.replace("(unit m/s)", "(m/s; the option is in km/h = 3.6 x m/s)")
+            raise ArgumentError(speed_flag, value, accepted, exc.reason) from None
+        raise
+
+
+# ----- atomic files ------------------------------------------------------------------------
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+@contextlib.contextmanager
+def atomic_path(path):
+    """Yields a temporary path next to `path` (same suffix); renames it onto `path` on success.
+
+    A reader never sees a half-written file, and an interruption leaves the old file (or
+    none) in place: the temporary is removed.
+    """
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".part{path.suffix}")
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_text(path, text: str) -> Path:
+    """Writes `text` (UTF-8) to `path` atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
+    return Path(path)
+
+
+# ----- strict JSON -------------------------------------------------------------------------
+def finite_or_none(obj):
+    """`obj` with every NaN or infinite float turned into None (NumPy values into Python ones)."""
+    if isinstance(obj, dict):
+        return {k: finite_or_none(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [finite_or_none(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return finite_or_none(obj.tolist())
+    if isinstance(obj, (np.bool_, bool)):
+        return bool(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        f = float(obj)
+        return f if math.isfinite(f) else None
+    return obj
+
+
+def dumps_json(obj, **kw) -> str:
+    """Strict JSON (RFC 8259): NaN and infinities become null, never `NaN` or `Infinity`.
+
+    Every JSON the command line prints or writes goes through here; where a value is null
+    the object's status or message says why (a failed solve, no crossing, ...).
+    """
+    return json.dumps(finite_or_none(obj), allow_nan=False, **kw)
+
+
+def write_json(path, obj) -> Path:
+    """Writes `obj` as indented strict JSON to `path`, atomically."""
+    return write_text(path, dumps_json(obj, indent=1) + "\n")
+
+
+# ----- resource estimates ------------------------------------------------------------------
+def memory_limit_bytes() -> int:
+    """Half of this machine's physical memory (8 GiB where it cannot be read)."""
+    try:
+        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 2
+    except (ValueError, OSError, AttributeError):
+        return 8 * 2**30
+
+
+def check_memory(option: str, value, need_bytes: float, what: str) -> None:
+    """Refuses a request whose estimated memory exceeds `memory_limit_bytes()`, before any work."""
+    limit = memory_limit_bytes()
+    if need_bytes > limit:
+        raise ArgumentError(option, value, f"a request needing at most {limit / 2**30:.3g} GiB "
+                            "(half of this machine's memory)",
+                            f"estimated {need_bytes / 2**30:.3g} GiB for {what}")
