@@ -12,7 +12,8 @@ import time
 import numpy as np
 
 import shimmy_jax as sj
-from shimmy_jax.analysis._cycles import continue_cycles, cycle_guess_from_simulation, find_cycle
+from shimmy_jax.analysis._continuation import continue_cycles
+from shimmy_jax.analysis._shooting import cycle_guess_from_simulation, find_cycle
 
 
 def main():

@@ -19,7 +19,7 @@ ROOT = Path(__file__).resolve().parent.parent
 OBJECTIVE_LOOP = """
 import jax, jax.numpy as jnp
 import shimmy_jax as sj
-from shimmy_jax.design._optimise import _objective_and_grad
+from shimmy_jax.design._objective import _objective_and_grad
 p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
 speeds, loads = jnp.linspace(1.0, 80.0, 60), jnp.linspace(6000.0, 12000.0, 5)
 u = jnp.log(jnp.array([15.0]))

@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ArgumentError, ParameterError
+from ..simulation._memory import memory_limit_bytes
 
 __all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax",
            "load_model_and_params", "prepare_out", "atomic_path", "write_text", "dumps_json", "write_json",
@@ -306,14 +307,6 @@ def write_json(path, obj) -> Path:
 
 
 # ----- resource estimates ------------------------------------------------------------------
-def memory_limit_bytes() -> int:
-    """Half of this machine's physical memory (8 GiB where it cannot be read)."""
-    try:
-        return int(os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")) // 2
-    except (ValueError, OSError, AttributeError):
-        return 8 * 2**30
-
-
 def check_memory(option: str, value, need_bytes: float, what: str) -> None:
     """Refuses a request whose estimated memory exceeds `memory_limit_bytes()`, before any work."""
     limit = memory_limit_bytes()

@@ -21,8 +21,9 @@ __all__ = ["register"]
 
 
 def _cmd_cycles(args) -> int:
-    from ..analysis._cycles import continue_cycles
-    from ..analysis._stability import check_speed_range, critical_speeds
+    from ..analysis._arguments import check_speed_range
+    from ..analysis._continuation import continue_cycles
+    from ..analysis._critical import critical_speeds
     from ..plot._base import save_figure
     from ..plot._cycles import plot_bifurcation
 

@@ -26,7 +26,9 @@ __all__ = ["register"]
 
 # ----- sensitivity ----------------------------------------------------------------------------------
 def _cmd_sensitivity(args) -> int:
-    from ..analysis._stability import check_speed_range, critical_speed_sensitivities, critical_speeds
+    from ..analysis._arguments import check_speed_range
+    from ..analysis._critical import critical_speeds
+    from ..analysis._sensitivity import critical_speed_sensitivities
     from ..models._params import parse_number
     from ..simulation._gradients import AmplitudeSettings, amplitude_gradients
 
@@ -44,7 +46,7 @@ def _cmd_sensitivity(args) -> int:
     else:
         g = amplitude_gradients(params, (speed,), model=model, settings=settings, mode=args.mode)
         if not g.ok:
-            from ..simulation._simulate import STATUS_MESSAGES
+            from ..simulation._solve import STATUS_MESSAGES
 
             raise ArgumentError("--speed-kmh", args.speed_kmh, "a speed whose run completes",
                                 f"the solve failed: {STATUS_MESSAGES[int(g.status[0, 0])]}")
@@ -98,7 +100,8 @@ def _cycle_sensitivity(model, params, speed):
     import jax
 
     from .._errors import ShimmyError
-    from ..analysis._cycles import cycle_amplitude, find_cycle
+    from ..analysis._cycle_gradients import cycle_amplitude
+    from ..analysis._shooting import find_cycle
 
     try:
         cyc = find_cycle(params, speed, model=model)
@@ -133,7 +136,7 @@ _TUNE_FLAGS = {"C_psi bounds": "--c-min/--c-max", "C_psi lower bound": "--c-min"
 
 
 def _cmd_tune_risk(args, model, params) -> int:
-    from ..design._risk import tune_damper_risk
+    from ..design._risk_tune import tune_damper_risk
     from ._risk import load_uncertain
 
     for opt, value, default in (("--fz-min", args.fz_min, None), ("--fz-max", args.fz_max, None),
@@ -151,7 +154,7 @@ def _cmd_tune_risk(args, model, params) -> int:
     flags = {"v_min": "--v-min", "v_max": "--v-max", "c_bounds": "--c-min/--c-max", "samples": "--samples",
              "seed": "--seed", "max_risk": "--max-risk", "uncertain": "--uncertain", "load_rule": "--load-rule"}
     with translate_errors(flags):
-        from ..analysis._stability import check_speed_range
+        from ..analysis._arguments import check_speed_range
 
         check_speed_range(args.v_min, args.v_max)
         if not 0 < args.c_min < args.c_max:
@@ -181,7 +184,8 @@ def _cmd_tune_risk(args, model, params) -> int:
 def _cmd_tune(args) -> int:
     import jax.numpy as jnp
 
-    from ..design._optimise import _abscissa_grid, check_tune_args, tune_damper
+    from ..design._objective import _abscissa_grid
+    from ..design._optimise import check_tune_args, tune_damper
 
     if args.objective == "rollout":
         from ._rollout import cmd_tune_rollout
@@ -253,8 +257,9 @@ def _cmd_tune(args) -> int:
 def _cmd_calibrate(args) -> int:
     from importlib import resources
 
-    from ..analysis._stability import check_speed_range
-    from ..design._calibrate import calibrate, load_targets
+    from ..analysis._arguments import check_speed_range
+    from ..design._calibrate import calibrate
+    from ..design._targets import load_targets
 
     model, params = load_model_and_params(args)
     targets = args.targets or str(resources.files("shimmy_jax").joinpath("presets", "paper_targets.toml"))

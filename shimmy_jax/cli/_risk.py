@@ -132,7 +132,7 @@ def _sweep_options(args) -> dict | None:
 
 
 def _cmd_risk(args) -> int:
-    from ..analysis._stability import check_speed_range
+    from ..analysis._arguments import check_speed_range
     from ..design._risk import risk
     from ..plot._base import save_figure
     from ..plot._risk import plot_risk

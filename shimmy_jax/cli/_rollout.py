@@ -171,9 +171,10 @@ def register(sub) -> None:
 def _cmd_rollout(args) -> int:
     import numpy as np
 
+    from ..analysis._frozen_band import frozen_band
     from ..plot._base import save_figure
     from ..plot._rollout import plot_rollout
-    from ..simulation._rollout import check_rollout_args, frozen_band, rollout
+    from ..simulation._rollout import check_rollout_args, rollout
 
     model, params = load_model_and_params(args)
     profile = profile_from_args(args)
@@ -233,7 +234,7 @@ def _cmd_rollout(args) -> int:
 
 def cmd_tune_rollout(args) -> int:
     """`tune-damper --objective rollout`: the smallest C_psi keeping the rollout's peak |psi| <= --amplitude."""
-    from ..simulation._rollout import tune_damper_rollout
+    from ..design._rollout_tuning import tune_damper_rollout
 
     if args.free.strip() != "C_psi":
         raise ArgumentError("--free", args.free, "C_psi with --objective rollout")

@@ -30,7 +30,7 @@ _RULE_HELP += "."
 
 
 def _speed_range(args) -> tuple[float, float]:
-    from ..analysis._stability import check_speed_range
+    from ..analysis._arguments import check_speed_range
 
     lo = parse_number("--v-min", args.v_min, "real", "m/s")
     hi = parse_number("--v-max", args.v_max, "real", "m/s")
@@ -68,7 +68,7 @@ def _default_map_axis(params) -> str:
 
 # ----- stability ------------------------------------------------------------------------------
 def _cmd_stability(args) -> int:
-    from ..analysis import _stability as st
+    import shimmy_jax as st
 
     model, params = load_model_and_params(args)
     v_min, v_max = _speed_range(args)
@@ -160,7 +160,7 @@ def _freeplay_text(fp: dict) -> str:
 
 # ----- stability-map --------------------------------------------------------------------------
 def _cmd_stability_map(args) -> int:
-    from ..analysis import _stability as st
+    from ..analysis import _maps as st
     from ..plot._stability import plot_stability_map, save_figure
 
     model, params = load_model_and_params(args)

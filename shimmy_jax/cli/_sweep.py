@@ -141,20 +141,8 @@ def _check_sizes(args, realisations: int, n_psi0: int = 1) -> None:
 def _cmd_sweep(args) -> int:
     import numpy as np
 
-    from ..plot._base import save_figure
-    from ..plot._sweep import plot_amplitude_vs_speed
-    from ..simulation._simulate import STATUS_NAMES
-    from ..simulation._sweep import DEFAULT_STRATEGY, sweep
-
     model, params = load_model_and_params(args)
-    v_min = parse_number("--v-min", args.v_min, "nonnegative", "m/s")
-    v_max = parse_number("--v-max", args.v_max, "nonnegative", "m/s")
-    if v_max < v_min:
-        raise ArgumentError("--v-max", v_max, f"a speed >= --v-min = {v_min} m/s")
-    model.check_speed(v_min, "--v-min")  # the model's own speed range (somieski, thota7: V > 0)
-    model.check_speed(v_max, "--v-max")
-    if args.n_v < 1 or (args.n_v > 1 and v_max == v_min) or (args.n_v == 1 and v_max != v_min):
-        raise ArgumentError("--n-v", args.n_v, "an integer >= 2 (1 when --v-min equals --v-max)")
+    v_min, v_max = _speed_range(args, model)
     if args.realisations is not None and args.realisations < 1:
         raise ArgumentError("--realisations", args.realisations, "an integer >= 1")
     if args.n_harmonics < 1:
@@ -166,14 +154,7 @@ def _cmd_sweep(args) -> int:
         raise ArgumentError("--psi0", args.psi0, f"a single value with --strategy {args.strategy} (several "
                             "disturbances need the fused strategy)")
     _check_sizes(args, realisations, len(psi0) if several else 1)
-    if args.threshold_amplitude is not None and not several:
-        raise ArgumentError("--threshold-amplitude", args.threshold_amplitude, "only with several --psi0 values")
-    level = None
-    if several:
-        level = (0.1 * float(np.max(np.abs(psi0))) if args.threshold_amplitude is None else
-                 parse_number("--threshold-amplitude", args.threshold_amplitude, "positive", "rad"))
-        if level <= 0:
-            raise ArgumentError("--psi0", args.psi0, "values not all 0 (or give --threshold-amplitude)")
+    level = _threshold_level(args, psi0, several)
     runway = _runway(args)
     t_final = parse_number("--t-final", args.t_final, "positive", "s")
     window = parse_number("--window", args.window, "positive", "s")
@@ -184,12 +165,53 @@ def _cmd_sweep(args) -> int:
     chunks = out / CHUNK_DIR  # --force starts over there, once the sweep holds the directory's lock
 
     speeds = np.linspace(v_min, v_max, args.n_v)
+    result = _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks)
+    data = _write_results(out, result, params, several, level)
+    if args.json:
+        sys.stdout.write(dumps_json(data) + "\n")
+    else:
+        print(result.summary() + f"; wrote {out}/")
+    return _report_failures(result, out)
+
+
+def _speed_range(args, model) -> tuple[float, float]:
+    """--v-min and --v-max, m/s, checked against each other, the model's speed range and --n-v."""
+    v_min = parse_number("--v-min", args.v_min, "nonnegative", "m/s")
+    v_max = parse_number("--v-max", args.v_max, "nonnegative", "m/s")
+    if v_max < v_min:
+        raise ArgumentError("--v-max", v_max, f"a speed >= --v-min = {v_min} m/s")
+    model.check_speed(v_min, "--v-min")  # the model's own speed range (somieski, thota7: V > 0)
+    model.check_speed(v_max, "--v-max")
+    if args.n_v < 1 or (args.n_v > 1 and v_max == v_min) or (args.n_v == 1 and v_max != v_min):
+        raise ArgumentError("--n-v", args.n_v, "an integer >= 2 (1 when --v-min equals --v-max)")
+    return v_min, v_max
+
+
+def _threshold_level(args, psi0, several: bool) -> float | None:
+    """With several --psi0: the amplitude (rad) above which a run shimmies (--threshold-amplitude); else None."""
+    import numpy as np
+
+    if args.threshold_amplitude is not None and not several:
+        raise ArgumentError("--threshold-amplitude", args.threshold_amplitude, "only with several --psi0 values")
+    level = None
+    if several:
+        level = (0.1 * float(np.max(np.abs(psi0))) if args.threshold_amplitude is None else
+                 parse_number("--threshold-amplitude", args.threshold_amplitude, "positive", "rad"))
+        if level <= 0:
+            raise ArgumentError("--psi0", args.psi0, "values not all 0 (or give --threshold-amplitude)")
+    return level
+
+
+def _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks):
+    """The library sweep, its argument errors renamed to the command-line options."""
+    from ..simulation._sweep import DEFAULT_STRATEGY, sweep
+
     try:
-        result = sweep(params, speeds, runway, realisations, model=model, seed=args.seed, t_final=t_final,
-                       window=window, psi0=psi0, rtol=rtol, atol=atol,
-                       strategy=args.strategy or DEFAULT_STRATEGY, chunk_size=args.chunk_size,
-                       out_dir=chunks, overwrite=args.force, progress=not args.no_progress,
-                       devices=sweep_devices(args))
+        return sweep(params, speeds, runway, realisations, model=model, seed=args.seed, t_final=t_final,
+                     window=window, psi0=psi0, rtol=rtol, atol=atol,
+                     strategy=args.strategy or DEFAULT_STRATEGY, chunk_size=args.chunk_size,
+                     out_dir=chunks, overwrite=args.force, progress=not args.no_progress,
+                     devices=sweep_devices(args))
     except ArgumentError as exc:
         # Name the command-line options rather than the Python arguments.
         if exc.key == "out_dir":
@@ -203,19 +225,13 @@ def _cmd_sweep(args) -> int:
             raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
         raise
 
-    with atomic_path(out / "amplitudes.csv") as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(["speed [m/s]", "speed [km/h]", "realisation"] + (["psi0 [rad]"] if several else [])
-                   + ["amplitude [rad]", "smooth amplitude [rad]", "status", "t_end [s]", "steps"])
-        for i, V in enumerate(result.speeds_mps):
-            for r in range(result.amplitude_rad.shape[1]):
-                for d in range(len(psi0) if several else 1):
-                    j = (i, r, d) if several else (i, r)
-                    w.writerow([repr(float(V)), repr(float(V) * 3.6), r]
-                               + ([repr(float(result.psi0_rad[d]))] if several else [])
-                               + [repr(float(result.amplitude_rad[j])), repr(float(result.smooth_amplitude_rad[j])),
-                                  STATUS_NAMES[result.status[j]], repr(float(result.t_end_s[j])),
-                                  int(result.num_steps[j])])
+
+def _write_results(out, result, params, several: bool, level) -> dict:
+    """Writes amplitudes.csv, sweep.json, amplitude_vs_speed.png and params.toml; returns the --json object."""
+    from ..plot._base import save_figure
+    from ..plot._sweep import plot_amplitude_vs_speed
+
+    _write_amplitudes(out / "amplitudes.csv", result, several)
     data = result.to_json_dict()
     if several:  # the smallest disturbance that ends above `level` (per speed and realisation)
         data["threshold_psi0_rad"] = _none_nan(result.threshold_disturbance(level).tolist())
@@ -227,10 +243,30 @@ def _cmd_sweep(args) -> int:
     with atomic_path(out / "amplitude_vs_speed.png") as tmp:
         save_figure(plot_amplitude_vs_speed(result), tmp)
     write_text(out / "params.toml", params.to_toml())
-    if args.json:
-        sys.stdout.write(dumps_json(data) + "\n")
-    else:
-        print(result.summary() + f"; wrote {out}/")
+    return data
+
+
+def _write_amplitudes(path, result, several: bool) -> None:
+    """amplitudes.csv: one row per speed, realisation (and disturbance, with several --psi0)."""
+    from ..simulation._solve import STATUS_NAMES
+
+    with atomic_path(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(["speed [m/s]", "speed [km/h]", "realisation"] + (["psi0 [rad]"] if several else [])
+                   + ["amplitude [rad]", "smooth amplitude [rad]", "status", "t_end [s]", "steps"])
+        for i, V in enumerate(result.speeds_mps):
+            for r in range(result.amplitude_rad.shape[1]):
+                for d in range(len(result.psi0_rad) if several else 1):
+                    j = (i, r, d) if several else (i, r)
+                    w.writerow([repr(float(V)), repr(float(V) * 3.6), r]
+                               + ([repr(float(result.psi0_rad[d]))] if several else [])
+                               + [repr(float(result.amplitude_rad[j])), repr(float(result.smooth_amplitude_rad[j])),
+                                  STATUS_NAMES[result.status[j]], repr(float(result.t_end_s[j])),
+                                  int(result.num_steps[j])])
+
+
+def _report_failures(result, out) -> int:
+    """Counts the failed runs on stderr by status; the exit status: 1 when every run failed, else 0."""
     failures = result.failures()
     if failures:
         counts = {}

@@ -1,6 +1,6 @@
 """Calibration: fit chosen parameters to target critical speeds and amplitudes by least squares.
 
-Targets come in cases (a TOML or JSON file, see `load_targets`): each case is the
+Targets come in cases (a TOML or JSON file, see `load_targets` in `_targets`): each case is the
 base parameter set with some overrides (e.g. M_s = 1000 kg), optionally the load
 rule F_z = M_s g, target critical speeds (km/h or m/s) and optionally a target
 limit-cycle amplitude at a given speed.
@@ -30,9 +30,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import tomllib
-from collections.abc import Mapping
-from pathlib import Path
 
 import equinox as eqx
 import jax
@@ -40,143 +37,17 @@ import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
 
-from .._errors import ArgumentError, ParameterError, ShimmyError
-from ..analysis._stability import critical_speeds, straight_running
+from .._errors import ArgumentError, ShimmyError
+from ..analysis._critical import critical_speeds
+from ..analysis._linearise import straight_running
 from ..models import GearModel
-from ..models._params import G_STANDARD, Parameters, check_arg
+from ..models._params import G_STANDARD, Parameters
 from ..models._runway import FlatRunway
+from ._targets import CalibrationCase
 
-__all__ = ["CalibrationCase", "CalibrationResult", "load_targets", "calibrate", "evaluate_case"]
+__all__ = ["CalibrationResult", "calibrate", "evaluate_case"]
 
 _FLAT = FlatRunway()
-
-
-@dataclasses.dataclass(frozen=True)
-class CalibrationCase:
-    """One target case.
-
-    Attributes:
-        name: label.
-        overrides: parameter values of this case (SI), applied to the calibrated set, as
-            (key, value) pairs (a tuple, so that a case is hashable: it is static under jit).
-        load_rule: apply F_z = M_s g after the overrides.
-        critical_speeds_mps: target critical speeds, m/s, increasing.
-        amplitude_rad: target limit-cycle amplitude, rad (None: no amplitude target).
-        amplitude_speed_mps: speed of the amplitude target, m/s.
-        weight: multiplies this case's residuals.
-    """
-
-    name: str
-    overrides: tuple
-    load_rule: bool
-    critical_speeds_mps: tuple
-    amplitude_rad: float | None = None
-    amplitude_speed_mps: float | None = None
-    weight: float = 1.0
-
-
-def _case_from(obj: Mapping, i: int, model: GearModel, source: str) -> CalibrationCase:
-    where = f"{source}: case {i + 1}"
-    known = {"name", "set", "load_rule", "critical_speeds_kmh", "critical_speeds_mps", "amplitude_rad",
-             "amplitude_speed_kmh", "amplitude_speed_mps", "weight"}
-    for k in obj:
-        if k not in known:
-            raise ParameterError(k, obj[k], f"one of: {', '.join(sorted(known))}", f"unknown key in {where}")
-    overrides = dict(obj.get("set", {}))
-    for k, v in overrides.items():  # a case is one gear: one number per key
-        if isinstance(v, (list, tuple, dict)):
-            raise ParameterError(k, v, "a single number (SI): a calibration case is one parameter set", where)
-    try:
-        model.Params.validate_mapping(overrides)
-    except ParameterError as exc:
-        raise ParameterError(exc.key, exc.value, exc.accepted, exc.reason, message=f"{where}: {exc}") from None
-    if "critical_speeds_kmh" in obj and "critical_speeds_mps" in obj:
-        raise ParameterError("critical_speeds_kmh", obj["critical_speeds_kmh"], "either km/h or m/s, not both",
-                             where)
-    if "critical_speeds_kmh" in obj:
-        speeds = np.asarray(check_arg("critical_speeds_kmh", obj["critical_speeds_kmh"], "positive", "km/h")) / 3.6
-    else:
-        speeds = np.asarray(check_arg("critical_speeds_mps", obj.get("critical_speeds_mps", []) or [1.0],
-                                      "positive", "m/s")) if obj.get("critical_speeds_mps") else np.zeros(0)
-    speeds = np.atleast_1d(speeds)
-    if np.any(np.diff(speeds) <= 0):
-        raise ParameterError("critical_speeds", speeds.tolist(), "increasing speeds", where)
-    amp = obj.get("amplitude_rad")
-    amp_v = None
-    if amp is not None:
-        amp = float(check_arg("amplitude_rad", amp, "positive", "rad"))
-        if "amplitude_speed_kmh" in obj:
-            amp_v = float(check_arg("amplitude_speed_kmh", obj["amplitude_speed_kmh"], "positive", "km/h")) / 3.6
-        elif "amplitude_speed_mps" in obj:
-            amp_v = float(check_arg("amplitude_speed_mps", obj["amplitude_speed_mps"], "positive", "m/s"))
-        else:
-            raise ParameterError("amplitude_speed_kmh", None, "the speed of the amplitude target (km/h or m/s)",
-                                 where)
-    if speeds.size == 0 and amp is None:
-        raise ParameterError("critical_speeds_kmh", None, "at least one target (critical speeds or amplitude)",
-                             where)
-    weight = float(check_arg("weight", obj.get("weight", 1.0), "positive"))
-    return CalibrationCase(name=str(obj.get("name", f"case {i + 1}")),
-                           overrides=tuple((k, float(v)) for k, v in overrides.items()),
-                           load_rule=bool(obj.get("load_rule", False)),
-                           critical_speeds_mps=tuple(float(v) for v in speeds), amplitude_rad=amp,
-                           amplitude_speed_mps=amp_v, weight=weight)
-
-
-def load_targets(path: str | Path, model: GearModel) -> tuple[list[CalibrationCase], dict]:
-    """Reads a target file (TOML or JSON by extension).
-
-    Layout (TOML shown; JSON has the same keys)::
-
-        [free]                      # parameters to fit and their bounds (SI)
-        I_p = [0.1, 10.0]
-        n = [0.01, 0.5]
-
-        [[case]]
-        name = "M_s = 750 kg"
-        set = { M_s = 750.0 }       # overrides of this case (SI)
-        load_rule = true            # F_z = M_s g
-        critical_speeds_kmh = [54.0, 152.0]
-        amplitude_rad = 0.045       # optional: limit-cycle amplitude
-        amplitude_speed_kmh = 100.0
-        weight = 1.0                # optional
-
-    Returns:
-        (cases, free) with free = {key: (lower, upper)}.
-
-    Raises:
-        ParameterError: for an unreadable file, an unknown key or a bad value (naming the file and case).
-    """
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ParameterError("targets_file", str(path), "a readable UTF-8 TOML or JSON file", str(exc)) from None
-    try:
-        data = json.loads(text) if path.suffix.lower() == ".json" else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ParameterError("targets_file", str(path), "a valid TOML (.toml) or JSON (.json) file", str(exc)) from None
-    cases = data.get("case")
-    if not isinstance(cases, list) or not cases:
-        raise ParameterError("case", cases, "one or more [[case]] tables", f"in {path}")
-    free = parse_free(data.get("free", {}), model, str(path))
-    return [_case_from(c, i, model, str(path)) for i, c in enumerate(cases)], free
-
-
-def parse_free(obj: Mapping, model: GearModel, source: str = "free") -> dict:
-    """{key: (lower, upper)} of the parameters to fit, each checked (0 < lower < upper)."""
-    if not isinstance(obj, Mapping) or not obj:
-        raise ParameterError("free", obj, "a table of key = [lower, upper] (SI)", f"in {source}")
-    out = {}
-    for key, b in obj.items():
-        model.Params.check_key(key)
-        if not (isinstance(b, (list, tuple)) and len(b) == 2):
-            raise ParameterError(key, b, "[lower, upper] with 0 < lower < upper (SI)", f"in {source}")
-        lo, hi = (float(check_arg(key, x, "positive", model.Params.INFO[key].unit)) for x in b)
-        if not lo < hi:
-            raise ParameterError(key, b, "[lower, upper] with 0 < lower < upper (SI)", f"in {source}")
-        out[key] = (lo, hi)
-    return out
 
 
 # ----- the residuals -----------------------------------------------------------------------------------
@@ -250,7 +121,7 @@ def _residuals(z, args):
         for j, v_t in enumerate(case.critical_speeds_mps):
             out.append(case.weight * (_hopf_speed(model, p, g["speeds"][j]) - v_t) / v_t)
         if case.amplitude_rad is not None and g["cycle"] is not None:
-            from ..analysis._cycles import cycle_amplitude
+            from ..analysis._cycle_gradients import cycle_amplitude
 
             a = cycle_amplitude(p, case.amplitude_speed_mps, g["cycle"], model=model)
             out.append(case.weight * (a - case.amplitude_rad) / case.amplitude_rad)
@@ -266,7 +137,7 @@ def evaluate_case(model: GearModel, params: Parameters, case: CalibrationCase, v
         {"critical_speeds_mps": [...], "amplitude_rad": float or None, "cycle": Cycle or None,
          "note": text}.
     """
-    from ..analysis._cycles import find_cycle
+    from ..analysis._shooting import find_cycle
 
     p = _case_params(params, case)
     rep = critical_speeds(model, p, v_min, v_max).report()

@@ -1,7 +1,8 @@
-"""Design optimisation with optax: damper tuning on the eigenvalues, robust amplitude minimisation.
+"""Design optimisation with optax: damper tuning on the eigenvalues.
 
-Robust amplitude minimisation (`robust_minimise`) is described in its docstring and in
-docs/optimisation.md; the rest of this note is about damper tuning.
+Robust amplitude minimisation (`robust_minimise`, in `_robust`) is described in its docstring
+and in docs/optimisation.md; the eigenvalue objective and the fine-grid check are in
+`_objective`. The rest of this note is about damper tuning.
 
 Damper tuning (`tune_damper`) looks for the smallest torsional damping C_psi
 (optionally with the torsional stiffness K_psi, inside user bounds) for which
@@ -40,94 +41,20 @@ import json
 import math
 from collections.abc import Sequence
 
-import equinox as eqx
-import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 
 from .._errors import ArgumentError
-from ..analysis._stability import check_speed_range, linearise
+from ..analysis._arguments import check_speed_range
 from ..models import GearModel
 from ..models._params import Parameters, check_arg
+from ._objective import _objective_and_grad, max_real_part_check
 
-__all__ = ["TuneResult", "tune_damper", "max_real_part_check", "TUNABLE", "RobustResult", "robust_minimise"]
+__all__ = ["TuneResult", "tune_damper", "TUNABLE"]
 
 TUNABLE = ("C_psi", "K_psi")
 """Parameters `tune_damper` may vary (C_psi always, K_psi optionally)."""
-
-
-# ----- eigenvalue objective -----------------------------------------------------------------------
-def _real_parts(model, params, speeds, loads):
-    """Re lambda of every mode at every (speed, load), shape (n_speeds, n_loads, n_states)."""
-
-    def one(v, fz):
-        p = eqx.tree_at(lambda q: q.F_z, params, fz)
-        return jnp.linalg.eigvals(linearise(model, p, v)).real
-
-    return jax.vmap(lambda v: jax.vmap(lambda fz: one(v, fz))(loads))(speeds)
-
-
-@eqx.filter_jit
-def _abscissa_grid(model, params, speeds, loads):
-    """Largest real part at every (speed, load), 1/s, shape (n_speeds, n_loads)."""
-    return jnp.max(_real_parts(model, params, speeds, loads), axis=-1)
-
-
-def _with(params, keys, values):
-    return eqx.tree_at(lambda p: [getattr(p, k) for k in keys], params, list(values))
-
-
-def _soft_max(x, scale):
-    """scale * logsumexp(x / scale): a smooth upper bound of max(x), within scale * log(size)."""
-    return scale * jax.scipy.special.logsumexp(x.ravel() / scale)
-
-
-@eqx.filter_jit
-def _objective_and_grad(model, params, keys, u, speeds, loads, c_ref, rho, margin, scale):
-    def J(u):
-        p = _with(params, keys, jnp.exp(u))
-        smax = _soft_max(_real_parts(model, p, speeds, loads), scale)
-        viol = jnp.maximum(0.0, smax + margin)
-        return jnp.exp(u[0]) / c_ref + rho * viol**2, smax
-
-    (val, smax), g = jax.value_and_grad(J, has_aux=True)(u)
-    return val, smax, g
-
-
-def max_real_part_check(model: GearModel, params: Parameters, v_min: float, v_max: float, loads=None, *,
-                        n_check: int = 401, zoom: int = 2) -> tuple[float, float, float]:
-    """The largest real part over a speed range and a set of loads, by a fine grid plus zooms.
-
-    The grid of `n_check` speeds is evaluated at every load; then, `zoom` times, the
-    two cells either side of the worst speed are re-gridded with 41 points.
-
-    Args:
-        model: gear model.
-        params: one parameter set.
-        v_min, v_max: speed range, m/s.
-        loads: static vertical loads F_z, N (default: the value in `params`).
-        n_check: speeds in the first grid.
-        zoom: number of zoom passes.
-
-    Returns:
-        (largest real part in 1/s, speed where it occurs in m/s, load there in N).
-    """
-    loads = np.atleast_1d(np.asarray(params.F_z if loads is None else loads, np.float64))
-    speeds = np.linspace(v_min, v_max, int(n_check))
-    a = np.asarray(_abscissa_grid(model, params, jnp.asarray(speeds), jnp.asarray(loads)))
-    i, j = np.unravel_index(np.argmax(a), a.shape)
-    best = (float(a[i, j]), float(speeds[i]), float(loads[j]))
-    h = speeds[1] - speeds[0]
-    for _ in range(int(zoom)):
-        lo, hi = max(v_min, best[1] - h), min(v_max, best[1] + h)
-        fine = np.linspace(lo, hi, 41)
-        a = np.asarray(_abscissa_grid(model, params, jnp.asarray(fine), jnp.asarray(loads)))
-        i, j = np.unravel_index(np.argmax(a), a.shape)
-        if a[i, j] > best[0]:
-            best = (float(a[i, j]), float(fine[i]), float(loads[j]))
-        h = fine[1] - fine[0]
-    return best
 
 
 @dataclasses.dataclass(frozen=True)
@@ -229,6 +156,7 @@ def check_tune_args(model, params, v_min, v_max, *, fz_range=None, margin=0.0, f
     return v_min, v_max, margin, free, c_lo, c_hi, k_lo, k_hi, loads
 
 
+
 def tune_damper(
     model: GearModel,
     params: Parameters,
@@ -282,7 +210,43 @@ def tune_damper(
         p = params.replace(C_psi=c, K_psi=k)
         return max_real_part_check(model, p, v_min, v_max, loads, n_check=n_check)
 
-    # ----- smooth phase ---------------------------------------------------------------------------
+    c_s, k_s, log = _smooth_phase(model, params, free, loads, v_min, v_max, (c_lo, c_hi), (k_lo, k_hi),
+                                  n_speeds=n_speeds, iterations=iterations, learning_rate=learning_rate, rho=rho,
+                                  margin=margin, scale=scale)
+
+    # ----- feasibility restoration by bisection on C_psi at K_psi = k_s ---------------------------
+    bisection = []
+
+    def feasible(c):
+        r = check(c, k_s)
+        bisection.append((c, r[0]))
+        return r[0] <= -margin, r
+
+    lo, hi, r_hi, ok = _bracket(feasible, c_s, c_lo, c_hi)
+    if not ok:
+        msg = (f"no stable design inside the bounds: at C_psi = {c_hi:.6g} (upper bound) and K_psi = "
+               f"{k_s:.6g} the largest real part is {r_hi[0]:.4g} 1/s > {-margin:.4g} 1/s (at "
+               f"{r_hi[1]:.4g} m/s, F_z = {r_hi[2]:.6g} N)")
+        return TuneResult(C_psi=c_hi, K_psi=k_s, max_real_part=r_hi[0], worst_speed_mps=r_hi[1],
+                          worst_load_n=r_hi[2], iterations=len(log), converged=False, message=msg,
+                          margin=margin, log=log, bisection=bisection, smooth_C_psi=c_s, smooth_K_psi=k_s,
+                          params=params.replace(C_psi=c_hi, K_psi=k_s))
+    if hi <= c_lo:
+        message = f"the lower bound C_psi = {c_lo:.6g} N m s/rad is already stable: the bound is active"
+    else:
+        lo, hi, r_hi = _bisect(feasible, lo, hi, r_hi, rtol_c)
+        message = (f"smallest stable C_psi bracketed in [{lo:.6g}, {hi:.6g}] N m s/rad "
+                   f"(relative width {(hi - lo) / hi:.1e}); the stable end is returned")
+    return TuneResult(C_psi=hi, K_psi=k_s, max_real_part=r_hi[0], worst_speed_mps=r_hi[1], worst_load_n=r_hi[2],
+                      iterations=len(log), converged=True, message=message, margin=margin, log=log,
+                      bisection=bisection, smooth_C_psi=c_s, smooth_K_psi=k_s,
+                      params=params.replace(C_psi=hi, K_psi=k_s))
+
+
+def _smooth_phase(model, params, free, loads, v_min, v_max, c_bounds, k_bounds, *, n_speeds, iterations,
+                  learning_rate, rho, margin, scale):
+    """The optax phase: Adam on u = log(p) against the penalised soft maximum; returns (C_psi, K_psi, log)."""
+    (c_lo, c_hi), (k_lo, k_hi) = c_bounds, k_bounds
     c0 = float(np.clip(float(params.C_psi), c_lo, c_hi)) if float(params.C_psi) > 0 else c_lo
     k0 = float(np.clip(float(params.K_psi), k_lo, k_hi))
     u_lo = np.log([c_lo, k_lo])[: len(free)]
@@ -313,15 +277,15 @@ def tune_damper(
     design = np.clip(np.exp(np.asarray(u)), [c_lo, k_lo][: len(free)], [c_hi, k_hi][: len(free)])
     c_s = float(design[0])
     k_s = float(design[1]) if len(free) > 1 else k0
+    return c_s, k_s, log
 
-    # ----- feasibility restoration by bisection on C_psi at K_psi = k_s ---------------------------
-    bisection = []
 
-    def feasible(c):
-        r = check(c, k_s)
-        bisection.append((c, r[0]))
-        return r[0] <= -margin, r
+def _bracket(feasible, c_s, c_lo, c_hi):
+    """A bracket [lo, hi] of the smallest stable C_psi, walked from `c_s` by factors of 1.5.
 
+    Returns:
+        (lo, hi, check at hi, ok): `hi` passes `feasible`; ok is False when not even `c_hi` does.
+    """
     ok_s, r_s = feasible(c_s)
     if ok_s:
         hi, r_hi = c_s, r_s
@@ -334,178 +298,26 @@ def tune_damper(
             hi, r_hi = lo, r_lo
             if lo <= c_lo:
                 break
-    else:
-        lo = c_s
-        hi = c_s
-        ok_hi = False
-        while hi < c_hi:
-            hi = min(c_hi, hi * 1.5)
-            ok_hi, r_hi = feasible(hi)
-            if ok_hi:
-                break
-            lo = hi
-        if not ok_hi:
-            msg = (f"no stable design inside the bounds: at C_psi = {c_hi:.6g} (upper bound) and K_psi = "
-                   f"{k_s:.6g} the largest real part is {r_hi[0]:.4g} 1/s > {-margin:.4g} 1/s (at "
-                   f"{r_hi[1]:.4g} m/s, F_z = {r_hi[2]:.6g} N)")
-            return TuneResult(C_psi=c_hi, K_psi=k_s, max_real_part=r_hi[0], worst_speed_mps=r_hi[1],
-                              worst_load_n=r_hi[2], iterations=len(log), converged=False, message=msg,
-                              margin=margin, log=log, bisection=bisection, smooth_C_psi=c_s, smooth_K_psi=k_s,
-                              params=params.replace(C_psi=c_hi, K_psi=k_s))
-    if hi <= c_lo:
-        message = f"the lower bound C_psi = {c_lo:.6g} N m s/rad is already stable: the bound is active"
-    else:
-        while hi - lo > rtol_c * hi:
-            mid = 0.5 * (lo + hi)
-            ok_m, r_m = feasible(mid)
-            if ok_m:
-                hi, r_hi = mid, r_m
-            else:
-                lo = mid
-        message = (f"smallest stable C_psi bracketed in [{lo:.6g}, {hi:.6g}] N m s/rad "
-                   f"(relative width {(hi - lo) / hi:.1e}); the stable end is returned")
-    return TuneResult(C_psi=hi, K_psi=k_s, max_real_part=r_hi[0], worst_speed_mps=r_hi[1], worst_load_n=r_hi[2],
-                      iterations=len(log), converged=True, message=message, margin=margin, log=log,
-                      bisection=bisection, smooth_C_psi=c_s, smooth_K_psi=k_s,
-                      params=params.replace(C_psi=hi, K_psi=k_s))
+        return lo, hi, r_hi, True
+    lo = c_s
+    hi = c_s
+    ok_hi = False
+    while hi < c_hi:
+        hi = min(c_hi, hi * 1.5)
+        ok_hi, r_hi = feasible(hi)
+        if ok_hi:
+            break
+        lo = hi
+    return lo, hi, r_hi, ok_hi
 
 
-# ----- robust amplitude minimisation ------------------------------------------------------------------
-@dataclasses.dataclass(frozen=True)
-class RobustResult:
-    """The outcome of `robust_minimise`.
-
-    Attributes:
-        keys: parameters varied.
-        start, final: their values before and after, SI.
-        bounds: {key: (lower, upper)}.
-        speeds_mps: speeds of the band, m/s.
-        amplitude_before, amplitude_after: amplitude per (speed, runway), rad.
-        objective_before, objective_after: mean amplitude over the band and the runways, rad.
-        log: one dict per iteration (objective, values, step scale, skipped, note).
-        params: the final parameter set.
-        settings: the `AmplitudeSettings` used.
-    """
-
-    keys: tuple
-    start: dict
-    final: dict
-    bounds: dict
-    speeds_mps: np.ndarray
-    amplitude_before: np.ndarray
-    amplitude_after: np.ndarray
-    objective_before: float
-    objective_after: float
-    log: list
-    params: Parameters
-    settings: object
-
-    def summary(self) -> str:
-        skipped = sum(e["skipped"] for e in self.log)
-        return (f"expected amplitude {self.objective_before:.4g} -> {self.objective_after:.4g} rad over "
-                f"{self.speeds_mps[0]:.4g}-{self.speeds_mps[-1]:.4g} m/s and {self.amplitude_before.shape[1]} "
-                f"runway(s); " + ", ".join(f"{k}: {self.start[k]:.5g} -> {self.final[k]:.5g}" for k in self.keys)
-                + f"; {len(self.log)} iterations, {skipped} skipped after a failed solve")
-
-
-def robust_minimise(
-    model: GearModel,
-    params: Parameters,
-    speeds,
-    runways,
-    bounds: dict,
-    *,
-    settings=None,
-    iterations: int = 20,
-    learning_rate: float = 0.1,
-    mode: str = "forward",
-    figure=None,
-) -> RobustResult:
-    """Minimises the expected peak amplitude over a speed band and runway realisations with optax.
-
-    The objective is the mean of the amplitude (default: the steady peak |psi| over the
-    final window, `AmplitudeSettings(measure="steady")`) over every speed and runway; its
-    gradient comes through the Diffrax solves (`amplitude_gradients`' batched core). The
-    variables are u = log(p), clipped to the log bounds after each Adam step. A step whose
-    new design has a failed solve in any lane is rejected: the previous design and optimiser
-    state are kept, the step scale is halved, and the log says so.
-
-    Args:
-        model: gear model.
-        params: starting parameter set.
-        speeds: speeds of the band, m/s.
-        runways: runway realisations (one type, e.g. `RoughRunway().realise(key)` for several keys).
-        bounds: {key: (lower, upper)} of the varied (positive) parameters, SI.
-        settings: `AmplitudeSettings` (default: 2 s runs from psi0 = 0.05 rad, steady amplitude of
-            the last 0.5 s, rtol 1e-7).
-        iterations: Adam iterations.
-        learning_rate: Adam step on log(p).
-        mode: "forward" or "reverse" differentiation (see `amplitude_gradients`).
-        figure: path of a PNG to write: amplitude versus speed before and after, and the convergence.
-
-    Returns:
-        `RobustResult`.
-    """
-    from ..simulation._gradients import AmplitudeSettings, _batch_values_and_grads, _stack_runways, amplitude_gradients
-
-    settings = AmplitudeSettings(t_final=2.0, window=0.5, psi0=0.05, rtol=1e-7, atol=1e-9,
-                                 measure="steady") if settings is None else settings
-    keys = tuple(bounds)
-    for k in keys:
-        params.check_key(k)
-        lo, hi = bounds[k]
-        check_arg(f"{k} lower bound", lo, "positive", params.INFO[k].unit)
-        check_arg(f"{k} upper bound", hi, "positive", params.INFO[k].unit)
-        if not lo < hi:
-            raise ArgumentError(f"{k} bounds", (lo, hi), "lower < upper")
-    first = amplitude_gradients(params, speeds, model=model, runways=runways, wrt=keys, settings=settings, mode=mode)
-    if not first.ok:
-        raise ArgumentError("params", "start", "a start whose every run completes",
-                            f"{int(np.sum(first.status != 0))} lane(s) failed at the start")
-    v = first.speeds_mps
-    stacked = _stack_runways(list(runways))
-    u_lo = np.log([bounds[k][0] for k in keys])
-    u_hi = np.log([bounds[k][1] for k in keys])
-    u = jnp.clip(jnp.log(jnp.asarray(first.values)), u_lo, u_hi)
-
-    def evaluate(u):
-        p = _with(params, keys, jnp.exp(u))
-        theta = jnp.exp(u)
-        a, da, s = _batch_values_and_grads(model, p, keys, theta, jnp.asarray(v), stacked, settings, mode)
-        a, da, s = np.asarray(a), np.asarray(da), np.asarray(s)
-        ok = bool(np.all(s == 0) and np.all(np.isfinite(a)) and np.all(np.isfinite(da)))
-        # d mean(A) / d u = mean(dA/dp) * p
-        return float(np.mean(a)), np.mean(da, axis=(0, 1)) * np.asarray(theta), ok, a
-
-    opt = optax.adam(learning_rate)
-    state = opt.init(u)
-    f, g, ok, a0 = evaluate(u)
-    log = [{"iteration": 0, "objective": f, **{k: float(x) for k, x in zip(keys, np.exp(np.asarray(u)))},
-            "step_scale": 1.0, "skipped": False, "note": "start"}]
-    scale = 1.0
-    for it in range(1, int(iterations) + 1):
-        updates, new_state = opt.update(jnp.asarray(g), state, u)
-        u_new = jnp.clip(optax.apply_updates(u, scale * updates), u_lo, u_hi)
-        f_new, g_new, ok_new, _ = evaluate(u_new)
-        entry = {"iteration": it, "objective": f_new if ok_new else float("nan"),
-                 **{k: float(x) for k, x in zip(keys, np.exp(np.asarray(u_new)))}, "step_scale": scale,
-                 "skipped": not ok_new, "note": ""}
-        if ok_new:
-            u, state, f, g = u_new, new_state, f_new, g_new
+def _bisect(feasible, lo, hi, r_hi, rtol_c):
+    """Halves [lo, hi] (`lo` unstable, `hi` stable) until its relative width is at most `rtol_c`."""
+    while hi - lo > rtol_c * hi:
+        mid = 0.5 * (lo + hi)
+        ok_m, r_m = feasible(mid)
+        if ok_m:
+            hi, r_hi = mid, r_m
         else:
-            scale *= 0.5
-            entry["note"] = "a solve failed at this design: step rejected, design kept, step scale halved"
-        log.append(entry)
-    values = np.clip(np.exp(np.asarray(u)), [bounds[k][0] for k in keys], [bounds[k][1] for k in keys])
-    final = params.replace(**{k: float(x) for k, x in zip(keys, values)})
-    _, _, _, a1 = evaluate(u)
-    result = RobustResult(keys=keys, start={k: float(getattr(params, k)) for k in keys},
-                        final={k: float(getattr(final, k)) for k in keys}, bounds=dict(bounds), speeds_mps=v,
-                        amplitude_before=a0, amplitude_after=a1, objective_before=float(np.mean(a0)),
-                        objective_after=float(np.mean(a1)), log=log, params=final, settings=settings)
-    if figure is not None:
-        from ..plot._base import save_figure
-        from ..plot._optimise import plot_robust
-
-        save_figure(plot_robust(result), figure)
-    return result
+            lo = mid
+    return lo, hi, r_hi

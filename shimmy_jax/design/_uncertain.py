@@ -12,7 +12,7 @@ A distribution is written `KEY=KIND:ARGS` (the `--uncertain` option and the valu
 
 Values are SI, like every parameter. Samples are drawn by the inverse CDF of a uniform number
 u in (0, 1) per key and sample, so every sample carries its u (used by the sensitivity estimate,
-`shimmy_jax.design._risk.sobol_first_order`). A draw outside the key's valid range (`ParamInfo` kind and
+`shimmy_jax.sobol_first_order`). A draw outside the key's valid range (`ParamInfo` kind and
 low/high) is refused with the key and the value, never clipped; a distribution whose whole support
 lies outside it (a uniform or truncated range) is refused before drawing.
 """

@@ -43,7 +43,7 @@ from ..models import NLG5, GearModel
 from ..models._params import Parameters, check_arg
 from ..models._runway import FlatRunway, Runway
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
-from ._simulate import check_tolerances, default_max_steps, solve
+from ._solve import check_tolerances, default_max_steps, solve
 
 __all__ = [
     "AmplitudeSettings",

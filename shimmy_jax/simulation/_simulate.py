@@ -1,6 +1,6 @@
 """One simulated run: Diffrax Dopri5 with a PID step-size controller.
 
-`solve` is the jittable core (it returns arrays and a status code and is what
+`solve` (in `_solve`) is the jittable core (it returns arrays and a status code and is what
 batched sweeps and gradients build on); `simulate` is the user entry point: it
 checks its arguments eagerly, calls the compiled core, and returns a
 `SimulationResult` with NumPy arrays, or raises `SolverFailure` when the solve
@@ -9,7 +9,7 @@ did not reach its final time.
 `simulate` integrates in segments of at most `SEGMENT_STEPS` solver steps, each
 continuing the previous one exactly (solver, controller and proposed step carried
 over), so that a long run returns to Python often enough to be interrupted
-(SIGINT, SIGTERM) while giving the same result as one solve.
+(SIGINT, SIGTERM) while giving the same result as one solve (`_segmented`).
 """
 
 from __future__ import annotations
@@ -19,39 +19,25 @@ import dataclasses
 import math
 import time
 from pathlib import Path
-from typing import NamedTuple
 
-import diffrax
-import equinox as eqx
-import jax.numpy as jnp
 import numpy as np
-from jaxtyping import Array, Float, Int
 
-from .. import _interrupts
 from .._errors import ArgumentError, SolverFailure
-from .._jit import compiled_for
 from ..models import NLG5, GearModel
 from ..models._params import Parameters, check_arg
 from ..models._runway import FlatRunway, Runway
+from ._segmented import _solve_segmented
+from ._solve import DEFAULT_ATOL, DEFAULT_RTOL, STATUS_MESSAGES, STATUS_NAMES, check_tolerances, default_max_steps
 
 __all__ = [
     "SimulationResult",
-    "SolveOutput",
-    "STATUS_NAMES",
-    "STATUS_MESSAGES",
     "simulate",
-    "solve",
-    "check_speed",
-    "check_tolerances",
-    "default_max_steps",
     "check_simulate_args",
     "SEGMENT_STEPS",
     "MAX_SAVE_BYTES",
     "MAX_STEPS_ESTIMATE",
 ]
 
-DEFAULT_RTOL = 1e-8
-DEFAULT_ATOL = 1e-10
 DEFAULT_PSI0 = 1e-3
 
 SEGMENT_STEPS = 20_000
@@ -65,229 +51,7 @@ or more of CPU time; a longer request is refused up front instead of running for
 MAX_SAVE_BYTES = 4 * 2**30
 """Largest estimated memory of the saved time series of `simulate` (all copies), bytes."""
 
-STATUS_NAMES = ("ok", "max_steps", "dt_min", "diverged", "nonfinite", "solver_error")
-"""Status codes of a solve, by index: 0 = ok, 1 = step limit reached, 2 = step size
-fell below its minimum, 3 = the state left its physical bounds (stopped there),
-4 = a saved state is not finite, 5 = any other solver failure."""
 
-STATUS_MESSAGES = (
-    "the solve reached its final time",
-    "the maximum number of solver steps was reached (raise max_steps, or shorten t_final)",
-    "the step size fell below its minimum (the problem is too stiff for Dopri5 here)",
-    "the state left its physical bounds (|angle| > pi/2 or a non-finite value): the motion diverged",
-    "the solution contains non-finite values",
-    "the solver failed for another reason",
-)
-
-
-def default_max_steps(t_final: float, rtol: float = DEFAULT_RTOL) -> int:
-    """A step limit with a safety factor of about 2.5 over the steps the default gear needs.
-
-    The Table 1 gear takes about 8000 Dopri5 steps per simulated second at rtol 1e-8
-    (its 286 Hz bending mode sets the step); the count grows like rtol^(-1/5).
-    """
-    per_second = 20_000 * max(1.0, (DEFAULT_RTOL / float(rtol)) ** 0.2)
-    return int(max(20_000, math.ceil(per_second * t_final)))
-
-
-class SolveOutput(NamedTuple):
-    """Arrays returned by `solve` (all JAX arrays; leading batch axes under vmap).
-
-    Attributes:
-        ys: states on the save grid, shape (n_save, n_states); after a failure the
-            rows past the failure time are NaN.
-        t_end: time at which the solve stopped, s.
-        status: index into `STATUS_NAMES`.
-        num_steps: steps taken (accepted and rejected).
-        num_accepted: accepted steps.
-        num_rejected: rejected steps.
-    """
-
-    ys: Float[Array, "n_save state"]
-    t_end: Float[Array, ""]
-    status: Int[Array, ""]
-    num_steps: Int[Array, ""]
-    num_accepted: Int[Array, ""]
-    num_rejected: Int[Array, ""]
-
-
-def _status_code(result, ys) -> Int[Array, ""]:
-    R = diffrax.RESULTS
-    code = jnp.where(result == R.successful, 0, 5)
-    code = jnp.where(result == R.max_steps_reached, 1, code)
-    code = jnp.where(result == R.dt_min_reached, 2, code)
-    code = jnp.where(result == R.event_occurred, 3, code)
-    code = jnp.where((code == 0) & ~jnp.all(jnp.isfinite(ys)), 4, code)
-    return code.astype(jnp.int32)
-
-
-def solve(
-    model: GearModel,
-    params: Parameters,
-    V,
-    runway: Runway,
-    y0: Float[Array, " state"],
-    ts: Float[Array, " n_save"],
-    *,
-    rtol=DEFAULT_RTOL,
-    atol=DEFAULT_ATOL,
-    max_steps: int = 100_000,
-    adjoint: diffrax.AbstractAdjoint | None = None,
-    stop_on_divergence: bool = True,
-) -> SolveOutput:
-    """Integrates the model from `ts[0]` to `ts[-1]`, saving on `ts`. Jittable.
-
-    No argument checks happen here (they would not see traced values): use
-    `simulate` for user input.
-
-    Args:
-        model: the gear model (its vector field and bounds).
-        params: parameter set (scalars; vmap over it for batches).
-        V: forward speed, m/s.
-        runway: runway profile.
-        y0: initial state, shape (n_states,).
-        ts: increasing save times, s, shape (n_save,).
-        rtol, atol: relative and absolute tolerances of the PID controller.
-        max_steps: step limit (static).
-        adjoint: a diffrax adjoint for differentiation (default: recursive checkpointing).
-        stop_on_divergence: stop the solve when the state leaves the model's bounds.
-
-    Returns:
-        `SolveOutput`; never raises on a failed solve (see its `status`).
-    """
-    V = jnp.asarray(V, jnp.float64)
-    ts = jnp.asarray(ts, jnp.float64)
-    event = None
-    if stop_on_divergence:
-        event = diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y))
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(model.vector_field),
-        diffrax.Dopri5(),
-        t0=ts[0],
-        t1=ts[-1],
-        dt0=None,
-        y0=jnp.asarray(y0, jnp.float64),
-        args=(params, V, runway),
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
-        max_steps=max_steps,
-        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
-        event=event,
-        throw=False,
-    )
-    ys = sol.ys[0]
-    t_end = sol.ts[1][-1]
-    # Diffrax fills saves past an early stop with inf; mark them as missing (a save at
-    # t_end itself is a fill too when not a single step was accepted).
-    status = _status_code(sol.result, jnp.where((ts <= t_end)[:, None], ys, 0.0))
-    ys = jnp.where((ts <= t_end)[:, None] & ~jnp.all(jnp.isinf(ys), axis=-1, keepdims=True), ys, jnp.nan)
-    stats = sol.stats
-    return SolveOutput(
-        ys=ys,
-        t_end=t_end,
-        status=status,
-        num_steps=stats["num_steps"],
-        num_accepted=stats["num_accepted_steps"],
-        num_rejected=stats["num_rejected_steps"],
-    )
-
-
-_solve_jit = eqx.filter_jit(solve)
-
-
-class _ResumablePID(diffrax.AbstractAdaptiveStepSizeController):
-    """A PID controller whose state also carries the proposed next step end.
-
-    Diffrax's own state does not hold the next step, so a solve continued from a saved
-    controller state would restart its step size; with the proposal carried (and passed
-    back as `dt0`) a continued solve takes exactly the steps one long solve takes.
-    """
-
-    inner: diffrax.PIDController
-    rtol: float
-    atol: float
-    norm: object
-
-    def wrap(self, direction):
-        return type(self)(self.inner.wrap(direction), self.rtol, self.atol, self.norm)
-
-    def init(self, terms, t0, t1, y0, dt0, args, func, error_order):
-        tnext, state = self.inner.init(terms, t0, t1, y0, dt0, args, func, error_order)
-        return tnext, (state, jnp.asarray(tnext, jnp.float64))
-
-    def adapt_step_size(self, t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state):
-        keep, next_t0, next_t1, jump, state, result = self.inner.adapt_step_size(
-            t0, t1, y0, y1_candidate, args, y_error, error_order, controller_state[0])
-        return keep, next_t0, next_t1, jump, (state, jnp.asarray(next_t1, jnp.float64)), result
-
-
-def _segment(model, params, V, runway, y0, ts, t1, carry, *, rtol, atol, max_steps: int):
-    """One segment of `simulate`: from `ts[0]`-or-later state `y0` towards `t1`, at most `max_steps` steps.
-
-    `carry` is None for the first segment, else (t0, solver_state, controller_state, made_jump)
-    of the previous one. Saves on `ts` (those past the stop are inf) and returns the new carry.
-    """
-    pid = diffrax.PIDController(rtol=rtol, atol=atol)
-    controller = _ResumablePID(pid, pid.rtol, pid.atol, pid.norm)
-    if carry is None:
-        t0, extra = ts[0], dict(dt0=None)
-    else:
-        t0, solver_state, controller_state, made_jump = carry
-        extra = dict(dt0=controller_state[1] - t0, solver_state=solver_state,
-                     controller_state=controller_state, made_jump=made_jump)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(model.vector_field), diffrax.Dopri5(), t0=t0, t1=t1, y0=y0,
-        args=(params, V, runway),
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)],
-                              solver_state=True, controller_state=True, made_jump=True),
-        stepsize_controller=controller, max_steps=max_steps,
-        event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)), throw=False, **extra,
-    )
-    t_end = sol.ts[1][-1]
-    new_carry = (t_end, sol.solver_state, sol.controller_state, sol.made_jump)
-    stats = sol.stats
-    return (sol.ys[0], sol.ys[1][-1], t_end, _status_code(sol.result, jnp.zeros(1)), new_carry,
-            stats["num_steps"], stats["num_accepted_steps"], stats["num_rejected_steps"])
-
-
-_segment_jit = eqx.filter_jit(_segment)
-
-
-def _solve_segmented(model, params, V, runway, y_init, grid, rtol, atol, max_steps, segment_steps):
-    """Runs `_segment` until the final time, a failure or `max_steps`; returns a `SolveOutput` (NumPy)
-    and the compile time. Python regains control after every segment (interrupts are honoured)."""
-    n = grid.size
-    t1 = float(grid[-1])
-    ys = np.full((n, model.n_states), np.nan)
-    y = jnp.asarray(y_init, jnp.float64)
-    carry, done_saves, t_end = None, 0, float(grid[0])
-    steps = accepted = rejected = 0
-    status, compile_s = 0, 0.0
-    kw = dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
-    while True:
-        seg = int(min(segment_steps, max_steps - steps))
-        # The grid points not yet saved, padded with t1 so the shape (and the executable) never changes.
-        ts = np.concatenate([grid[done_saves:], np.full(done_saves, t1)])
-        args = (model, params, jnp.asarray(V), runway, y, jnp.asarray(ts), jnp.asarray(t1), carry)
-        compiled, c = compiled_for(_segment_jit, *args, **kw, max_steps=seg)
-        compile_s += c
-        out = _interrupts.call(compiled, *args, **kw, max_steps=seg)
-        saved, y, t_end_j, code, carry, n_s, n_a, n_r = out
-        t_end = float(t_end_j)
-        steps, accepted, rejected = steps + int(n_s), accepted + int(n_a), rejected + int(n_r)
-        saved = np.asarray(saved)
-        k = int(np.searchsorted(grid, t_end, side="right"))  # grid points reached so far
-        ys[done_saves:k] = saved[: k - done_saves]
-        done_saves = k
-        status = int(code)
-        if status == 1 and steps < max_steps and t_end < t1:
-            continue  # the segment's step budget, not the run's: go on
-        break
-    ys[np.all(np.isinf(ys), axis=1)] = np.nan  # a save diffrax never reached (no step was accepted)
-    if status == 0 and not np.all(np.isfinite(ys)):
-        status = 4
-    return SolveOutput(ys=ys, t_end=t_end, status=status, num_steps=steps, num_accepted=accepted,
-                       num_rejected=rejected), compile_s
 @dataclasses.dataclass(frozen=True)
 class SimulationResult:
     """The outcome of one run, as NumPy arrays.
@@ -388,27 +152,6 @@ class SimulationResult:
 
 def _fmt_peak(x: float) -> str:
     return f"{x:.4g} rad" if math.isfinite(x) else "n/a (no finite sample)"
-
-
-def check_speed(V, name: str = "V") -> np.ndarray:
-    """Checks a speed (m/s, scalar or array): finite and >= 0."""
-    return check_arg(name, V, "nonnegative", "m/s")
-
-
-def check_tolerances(rtol, atol) -> None:
-    """Checks solver tolerances: 1e-14 <= rtol < 1 and atol > 0, both finite."""
-    try:
-        r = float(rtol)
-    except (TypeError, ValueError):
-        r = float("nan")
-    if not (1e-14 <= r < 1.0):
-        raise ArgumentError("rtol", rtol, "a number with 1e-14 <= rtol < 1")
-    try:
-        a = float(atol)
-    except (TypeError, ValueError):
-        a = float("nan")
-    if not (math.isfinite(a) and a > 0):
-        raise ArgumentError("atol", atol, "a finite number > 0")
 
 
 def _check_save_size(name: str, value, n: float, bytes_per_sample: int | None) -> None:

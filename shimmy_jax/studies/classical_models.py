@@ -30,7 +30,7 @@ def _curve_points(crit, loads):
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import Somieski, SomieskiParams, Thota7, Thota7Params, hopf_curve
-    from ..analysis._cycles import continue_cycles
+    from ..analysis._continuation import continue_cycles
 
     t0 = time.perf_counter()
     out = Path(out)

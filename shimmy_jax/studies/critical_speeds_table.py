@@ -42,7 +42,7 @@ def _sets():
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import critical_speeds, root_locus
-    from ..analysis._cycles import continue_cycles
+    from ..analysis._continuation import continue_cycles
 
     t0 = time.perf_counter()
     out = Path(out)

@@ -31,7 +31,7 @@ def _band(speeds, amp, threshold=THRESHOLD):
 
 def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
     from .. import NLG5, RoughRunway, critical_speeds, sweep
-    from ..analysis._cycles import continue_cycles
+    from ..analysis._continuation import continue_cycles
 
     t0 = time.perf_counter()
     out = Path(out)

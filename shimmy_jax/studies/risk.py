@@ -29,7 +29,8 @@ def _specs(p, c_nominal=None):
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import NLG5
-    from ..design._risk import risk, tune_damper_risk
+    from ..design._risk import risk
+    from ..design._risk_tune import tune_damper_risk
     from ..design._uncertain import parse_uncertain
     from ..plot._risk import plot_risk
 

@@ -20,7 +20,7 @@ from reference_nlg5 import TABLE1, rhs
 from scipy.optimize import fsolve  # independent root finder for the equilibrium
 
 import shimmy_jax as sj
-from shimmy_jax.analysis import _stability as st
+from shimmy_jax.analysis import _linearise as st
 from shimmy_jax.cli import main
 
 G = 9.81

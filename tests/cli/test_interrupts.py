@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import shimmy_jax as sj
-from shimmy_jax.simulation import _simulate
+from shimmy_jax.simulation import _simulate, _solve
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -31,7 +31,7 @@ def test_segmented_solve_equals_one_solve(standard_params, monkeypatch):
     np.testing.assert_allclose(many.ys, one.ys, rtol=1e-12, atol=1e-15)
     # And the unsegmented core `solve` (the sweep's) agrees within rounding.
     model = sj.NLG5()
-    ref = _simulate.solve(model, standard_params, 30.0, sj.FlatRunway(), model.initial_state(standard_params, 30.0),
+    ref = _solve.solve(model, standard_params, 30.0, sj.FlatRunway(), model.initial_state(standard_params, 30.0),
                           many.ts, max_steps=50_000)
     assert int(ref.num_steps) == many.num_steps
     np.testing.assert_allclose(many.ys, np.asarray(ref.ys), rtol=1e-9, atol=1e-13)

@@ -17,7 +17,8 @@ import shimmy_jax as sj
 from shimmy_jax._errors import ArgumentError, ParameterError
 from shimmy_jax.analysis import _hurwitz
 from shimmy_jax.cli import main
-from shimmy_jax.design._risk import risk, sobol_first_order, wilson_interval
+from shimmy_jax.design._risk import risk
+from shimmy_jax.design._risk_stats import sobol_first_order, wilson_interval
 from shimmy_jax.design._uncertain import Uncertain, parse_uncertain, uncertain_from_toml
 
 MODEL = sj.NLG5()
@@ -139,7 +140,7 @@ def test_routh_grid_agrees_with_independent_eigenvalues(calibrated):
     from numpy.linalg.eigvals of the independent NumPy model."""
     d = parse_uncertain(["C_psi=uniform:2:60", "K_psi=lognormal:32597:0.4", "K_t=uniform:1.5e5:4e5",
                          "M_s=uniform:500:1500", "sigma=uniform:0.2:0.5", "c1=uniform:-60000:-20000"], P)
-    from shimmy_jax.design._risk import draw_params
+    from shimmy_jax.design._risk_samples import draw_params
     from shimmy_jax.design._uncertain import draw_uniforms
 
     u = draw_uniforms(11, 0, 128, len(d))
@@ -160,7 +161,7 @@ def test_routh_grid_agrees_with_independent_eigenvalues(calibrated):
 
 def test_direct_route_equals_interpolated_route(calibrated):
     d = parse_uncertain(["C_psi=uniform:2:60", "M_s=uniform:500:1500"], P)
-    from shimmy_jax.design._risk import draw_params
+    from shimmy_jax.design._risk_samples import draw_params
     from shimmy_jax.design._uncertain import draw_uniforms
 
     batch = draw_params(calibrated, d, draw_uniforms(5, 0, 128, 2), load_rule=True)
@@ -315,7 +316,7 @@ def test_tune_damper_risk_refusals(capsys, argv, needle):
 
 @pytest.mark.slow
 def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
-    from shimmy_jax.design._risk import tune_damper_risk
+    from shimmy_jax.design._risk_tune import tune_damper_risk
 
     d = parse_uncertain(["C_psi=uniform:13.77:16.84", "K_psi=lognormal:32597:0.05", "M_s=uniform:675:825"], P)
     r = tune_damper_risk(MODEL, calibrated, d, 1.0, 80.0, max_risk=1e-3, samples=4000, load_rule=True,
@@ -336,7 +337,7 @@ def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
 def test_amplitude_measure_matches_a_direct_sweep(calibrated):
     """The amplitude measure counts exactly the runs of a direct sweep of the same sets whose amplitude exceeds
     the limit."""
-    from shimmy_jax.design._risk import draw_params
+    from shimmy_jax.design._risk_samples import draw_params
     from shimmy_jax.design._uncertain import draw_uniforms
 
     d = parse_uncertain(["C_psi=uniform:5:40"], P)

@@ -188,7 +188,7 @@ def _reference_abscissa(p, V):
 def test_stability_reports_inside_and_outside_the_gap(capsys):
     import json
 
-    from shimmy_jax.analysis._stability import freeplay_linearisations
+    from shimmy_jax.analysis._freeplay import freeplay_linearisations
     from shimmy_jax.cli import main
 
     b = math.radians(0.5)
@@ -334,7 +334,7 @@ def test_friction_folds_sit_where_the_threshold_disturbance_changes(standard_par
 def test_amplitude_objective_tunes_the_quadratic_damper(standard_params):
     """robust_minimise (the amplitude objective) with C_psi2 free, on a gear with every new term set:
     every step lowers the amplitude, by raising C_psi2 (more damping, less shimmy)."""
-    from shimmy_jax.design._optimise import robust_minimise
+    from shimmy_jax.design._robust import robust_minimise
     from shimmy_jax.simulation._gradients import AmplitudeSettings
 
     p = standard_params.replace(M_friction=1.0, C_psi2=1.0, psi_freeplay=0.002)

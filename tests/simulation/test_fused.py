@@ -29,7 +29,7 @@ from conftest import STANDARD_SHIMMY
 import shimmy_jax as sj
 from shimmy_jax.cli import main
 from shimmy_jax.simulation._metrics import window_grid
-from shimmy_jax.simulation._sweep import _acquire_lock
+from shimmy_jax.simulation._store import _acquire_lock
 
 ROOT = Path(__file__).resolve().parents[2]
 PSI0 = 1e-3  # the sweep's default initial displacement, rad

@@ -149,7 +149,7 @@ def test_cli_sensitivity_json(tmp_path, capsys, standard):
 def test_cli_sensitivity_cycle_measure(capsys, standard):
     """--measure cycle: the limit-cycle amplitude's gradient against a finite difference of find_cycle
     (central, h = 1e-4 * 15 N m s/rad; accepted 1e-3 relative: the cycles are converged to 1e-9)."""
-    from shimmy_jax.analysis._cycles import find_cycle
+    from shimmy_jax.analysis._shooting import find_cycle
 
     argv = ["sensitivity", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--speed-kmh", "100",
             "--measure", "cycle", "--v-min", "1", "--v-max", "80", "--json"]

@@ -1,0 +1,187 @@
+"""The jittable solve core: Diffrax Dopri5 with a PID step-size controller.
+
+`solve` is the jittable core (it returns arrays and a status code and is what
+batched sweeps and gradients build on); it never raises on a failed solve, it reports
+one of the `STATUS_NAMES`. The checks of the solver settings every entry point shares
+(`check_tolerances`, `check_speed`) and the default step limit live here too.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import diffrax
+import equinox as eqx
+import jax.numpy as jnp
+import numpy as np
+from jaxtyping import Array, Float, Int
+
+from .._errors import ArgumentError
+from ..models import GearModel
+from ..models._params import Parameters, check_arg
+from ..models._runway import Runway
+
+__all__ = [
+    "SolveOutput",
+    "STATUS_NAMES",
+    "STATUS_MESSAGES",
+    "solve",
+    "check_speed",
+    "check_tolerances",
+    "default_max_steps",
+]
+
+DEFAULT_RTOL = 1e-8
+DEFAULT_ATOL = 1e-10
+
+STATUS_NAMES = ("ok", "max_steps", "dt_min", "diverged", "nonfinite", "solver_error")
+"""Status codes of a solve, by index: 0 = ok, 1 = step limit reached, 2 = step size
+fell below its minimum, 3 = the state left its physical bounds (stopped there),
+4 = a saved state is not finite, 5 = any other solver failure."""
+
+STATUS_MESSAGES = (
+    "the solve reached its final time",
+    "the maximum number of solver steps was reached (raise max_steps, or shorten t_final)",
+    "the step size fell below its minimum (the problem is too stiff for Dopri5 here)",
+    "the state left its physical bounds (|angle| > pi/2 or a non-finite value): the motion diverged",
+    "the solution contains non-finite values",
+    "the solver failed for another reason",
+)
+
+
+def default_max_steps(t_final: float, rtol: float = DEFAULT_RTOL) -> int:
+    """A step limit with a safety factor of about 2.5 over the steps the default gear needs.
+
+    The Table 1 gear takes about 8000 Dopri5 steps per simulated second at rtol 1e-8
+    (its 286 Hz bending mode sets the step); the count grows like rtol^(-1/5).
+    """
+    per_second = 20_000 * max(1.0, (DEFAULT_RTOL / float(rtol)) ** 0.2)
+    return int(max(20_000, math.ceil(per_second * t_final)))
+
+
+class SolveOutput(NamedTuple):
+    """Arrays returned by `solve` (all JAX arrays; leading batch axes under vmap).
+
+    Attributes:
+        ys: states on the save grid, shape (n_save, n_states); after a failure the
+            rows past the failure time are NaN.
+        t_end: time at which the solve stopped, s.
+        status: index into `STATUS_NAMES`.
+        num_steps: steps taken (accepted and rejected).
+        num_accepted: accepted steps.
+        num_rejected: rejected steps.
+    """
+
+    ys: Float[Array, "n_save state"]
+    t_end: Float[Array, ""]
+    status: Int[Array, ""]
+    num_steps: Int[Array, ""]
+    num_accepted: Int[Array, ""]
+    num_rejected: Int[Array, ""]
+
+
+def _status_code(result, ys) -> Int[Array, ""]:
+    R = diffrax.RESULTS
+    code = jnp.where(result == R.successful, 0, 5)
+    code = jnp.where(result == R.max_steps_reached, 1, code)
+    code = jnp.where(result == R.dt_min_reached, 2, code)
+    code = jnp.where(result == R.event_occurred, 3, code)
+    code = jnp.where((code == 0) & ~jnp.all(jnp.isfinite(ys)), 4, code)
+    return code.astype(jnp.int32)
+
+
+def solve(
+    model: GearModel,
+    params: Parameters,
+    V,
+    runway: Runway,
+    y0: Float[Array, " state"],
+    ts: Float[Array, " n_save"],
+    *,
+    rtol=DEFAULT_RTOL,
+    atol=DEFAULT_ATOL,
+    max_steps: int = 100_000,
+    adjoint: diffrax.AbstractAdjoint | None = None,
+    stop_on_divergence: bool = True,
+) -> SolveOutput:
+    """Integrates the model from `ts[0]` to `ts[-1]`, saving on `ts`. Jittable.
+
+    No argument checks happen here (they would not see traced values): use
+    `simulate` for user input.
+
+    Args:
+        model: the gear model (its vector field and bounds).
+        params: parameter set (scalars; vmap over it for batches).
+        V: forward speed, m/s.
+        runway: runway profile.
+        y0: initial state, shape (n_states,).
+        ts: increasing save times, s, shape (n_save,).
+        rtol, atol: relative and absolute tolerances of the PID controller.
+        max_steps: step limit (static).
+        adjoint: a diffrax adjoint for differentiation (default: recursive checkpointing).
+        stop_on_divergence: stop the solve when the state leaves the model's bounds.
+
+    Returns:
+        `SolveOutput`; never raises on a failed solve (see its `status`).
+    """
+    V = jnp.asarray(V, jnp.float64)
+    ts = jnp.asarray(ts, jnp.float64)
+    event = None
+    if stop_on_divergence:
+        event = diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y))
+    sol = diffrax.diffeqsolve(
+        diffrax.ODETerm(model.vector_field),
+        diffrax.Dopri5(),
+        t0=ts[0],
+        t1=ts[-1],
+        dt0=None,
+        y0=jnp.asarray(y0, jnp.float64),
+        args=(params, V, runway),
+        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol),
+        max_steps=max_steps,
+        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        event=event,
+        throw=False,
+    )
+    ys = sol.ys[0]
+    t_end = sol.ts[1][-1]
+    # Diffrax fills saves past an early stop with inf; mark them as missing (a save at
+    # t_end itself is a fill too when not a single step was accepted).
+    status = _status_code(sol.result, jnp.where((ts <= t_end)[:, None], ys, 0.0))
+    ys = jnp.where((ts <= t_end)[:, None] & ~jnp.all(jnp.isinf(ys), axis=-1, keepdims=True), ys, jnp.nan)
+    stats = sol.stats
+    return SolveOutput(
+        ys=ys,
+        t_end=t_end,
+        status=status,
+        num_steps=stats["num_steps"],
+        num_accepted=stats["num_accepted_steps"],
+        num_rejected=stats["num_rejected_steps"],
+    )
+
+
+_solve_jit = eqx.filter_jit(solve)
+
+
+def check_speed(V, name: str = "V") -> np.ndarray:
+    """Checks a speed (m/s, scalar or array): finite and >= 0."""
+    return check_arg(name, V, "nonnegative", "m/s")
+
+
+def check_tolerances(rtol, atol) -> None:
+    """Checks solver tolerances: 1e-14 <= rtol < 1 and atol > 0, both finite."""
+    try:
+        r = float(rtol)
+    except (TypeError, ValueError):
+        r = float("nan")
+    if not (1e-14 <= r < 1.0):
+        raise ArgumentError("rtol", rtol, "a number with 1e-14 <= rtol < 1")
+    try:
+        a = float(atol)
+    except (TypeError, ValueError):
+        a = float("nan")
+    if not (math.isfinite(a) and a > 0):
+        raise ArgumentError("atol", atol, "a finite number > 0")
+
