@@ -29,7 +29,11 @@ markdown_extensions:
   - toc:
       permalink: true
   - pymdownx.highlight
-  - pymdownx.superfences
+  - pymdownx.superfences:
+      custom_fences:
+        - name: mermaid
+          class: mermaid
+          format: !!python/name:pymdownx.superfences.fence_code_format
   - pymdownx.arithmatex:
       generic: true
 
@@ -76,6 +80,7 @@ nav:
       - Calibration: calibration.md
       - The paper, reproduced: reproduction.md
       - Performance: performance.md
+      - Architecture: architecture.md
   - Notebooks:
       - Quickstart: notebooks/01_quickstart.ipynb
       - Stability: notebooks/02_stability.ipynb

@@ -55,9 +55,9 @@ def main() -> None:
 
     # One parameter set.
     t = time.perf_counter()
-    first = sj.critical_speeds(model, base)
+    first = sj.critical_speeds(base, model=model)
     wall_first = time.perf_counter() - t
-    run1, res1 = _best(lambda: sj.critical_speeds(model, base))
+    run1, res1 = _best(lambda: sj.critical_speeds(base, model=model))
     rep = res1.report()
     rows.append(("critical speeds, 1 set", first.compile_s, wall_first, run1, "target < 0.05 s"))
     print("standard case: " + ", ".join(f"{c['speed_mps']:.8f} m/s ({c['mode']}, becomes {c['direction']})"
@@ -69,9 +69,9 @@ def main() -> None:
     batch = base.replace(K_psi=rng.uniform(1.5e4, 3e4, n), C_psi=rng.uniform(5.0, 25.0, n),
                          M_s=rng.uniform(600.0, 1200.0, n)).with_load_rule()
     t = time.perf_counter()
-    first = sj.critical_speeds(model, batch)
+    first = sj.critical_speeds(batch, model=model)
     wall_first = time.perf_counter() - t
-    run_b, res_b = _best(lambda: sj.critical_speeds(model, batch), repeats=2)
+    run_b, res_b = _best(lambda: sj.critical_speeds(batch, model=model), repeats=2)
     n_cross = int(res_b.valid.sum())
     rows.append((f"critical speeds, {n} sets", first.compile_s, wall_first, run_b,
                  f"{run_b / n * 1e3:.3g} ms per set; {n_cross} crossings"))
@@ -88,9 +88,9 @@ def main() -> None:
     xs = np.linspace(0.5, 90.0, 200)
     ys = np.linspace(400.0, 1500.0, 200)
     t = time.perf_counter()
-    first = sj.stability_map(model, base, "speed", xs, "M_s", ys)
+    first = sj.stability_map(base, "speed", xs, "M_s", ys, model=model)
     wall_first = time.perf_counter() - t
-    run_m, smap = _best(lambda: sj.stability_map(model, base, "speed", xs, "M_s", ys), repeats=2)
+    run_m, smap = _best(lambda: sj.stability_map(base, "speed", xs, "M_s", ys, model=model), repeats=2)
     rows.append(("map 200 x 200, speed x M_s", first.compile_s, wall_first, run_m,
                  f"target < 5 s; unstable {np.mean(smap.max_real_part > 0):.1%}"))
 

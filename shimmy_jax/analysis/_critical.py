@@ -23,6 +23,7 @@ from .. import _interrupts
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
 from ._arguments import _check_params, _flatten_batch, check_speed_range
 from ._linearise import _linearise_checked, mode_labels, modes, spectral_abscissa
@@ -66,7 +67,7 @@ def _crossings_core(model, params, grid, max_crossings: int, xtol: float, max_st
         mid = 0.5 * (lo + hi)
 
         def fn(v, _):
-            return jnp.where(ok, s * spectral_abscissa(model, params, v), v - mid)
+            return jnp.where(ok, s * spectral_abscissa(params, v, model=model), v - mid)
 
         solver = optx.Bisection(rtol=0.0, atol=xtol, flip=False)
         sol = optx.root_find(fn, solver, mid, options=dict(lower=lo, upper=hi), max_steps=max_steps,
@@ -87,7 +88,7 @@ def _crossings_core(model, params, grid, max_crossings: int, xtol: float, max_st
 
 def _describe_core(model, params, v):
     """Frequency and dominant coordinate of the least damped mode at speed v."""
-    m = modes(model, params, v)
+    m = modes(params, v, model=model)
     return m.frequency_hz[0], m.dominant[0], m.eigenvalues[0].real
 
 
@@ -184,12 +185,13 @@ class CriticalSpeeds:
         )
 
 
+@model_keyword
 def critical_speeds(
-    model: GearModel,
     params: Parameters | None = None,
     v_min: float = 0.5,
     v_max: float = 90.0,
     *,
+    model: GearModel | None = None,
     n_grid: int = 200,
     max_crossings: int = 4,
     xtol: float = 1e-8,
@@ -211,6 +213,7 @@ def critical_speeds(
     Raises:
         ArgumentError: for a bad range, grid size or tolerance.
     """
+    model = default_model(model)
     import time
 
     params = _check_params(model, params)

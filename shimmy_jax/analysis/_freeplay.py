@@ -7,6 +7,7 @@ import json
 import numpy as np
 
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
 from ._arguments import _check_params
 from ._critical import critical_speeds
@@ -23,8 +24,15 @@ FREEPLAY_NOTE = (
 )
 
 
-def freeplay_linearisations(model: GearModel, params: Parameters | None, v_min: float = 0.5,
-                            v_max: float = 90.0, *, n_grid: int = 200) -> dict | None:
+@model_keyword
+def freeplay_linearisations(
+    params: Parameters | None,
+    v_min: float = 0.5,
+    v_max: float = 90.0,
+    *,
+    model: GearModel | None = None,
+    n_grid: int = 200,
+) -> dict | None:
     """Linear stability inside and outside a torsional freeplay gap, for a model with `psi_freeplay`.
 
     Inside the gap (straight running, |psi| << b) the spring sees the dead zone's slope
@@ -44,6 +52,7 @@ def freeplay_linearisations(model: GearModel, params: Parameters | None, v_min: 
         `K_psi_inside` (N m/rad), `inside_gap` and `outside_gap` (each with `critical_speeds_mps`,
         `unstable_intervals_mps`, `crossings`, `max_real_part` and `verdict`) and `note`.
     """
+    model = default_model(model)
     params = _check_params(model, params)
     if "psi_freeplay" not in params.INFO or params.batch_shape != ():
         return None
@@ -56,7 +65,7 @@ def freeplay_linearisations(model: GearModel, params: Parameters | None, v_min: 
     slope = float(freeplay_slope(params))
 
     def part(p):
-        rep = critical_speeds(model, p, v_min, v_max, n_grid=n_grid).report()
+        rep = critical_speeds(p, v_min, v_max, n_grid=n_grid, model=model).report()
         return {**json.loads(rep.to_json()), "verdict": rep.verdict()}
 
     return {

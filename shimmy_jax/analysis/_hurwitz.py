@@ -142,7 +142,7 @@ def routh_hurwitz_stable(c: jnp.ndarray) -> jnp.ndarray:
 
 
 def _jacobian(model, params, v):
-    y_eq, ok = straight_running(model, params, v)
+    y_eq, ok = straight_running(params, v, model=model)
     J = jax.jacfwd(lambda y: model.rhs(0.0, y, params, v, _FLAT))(y_eq)
     return J, ok
 

@@ -32,6 +32,7 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Complex, Float, Int
 
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
 from ..models._runway import FlatRunway
 
@@ -75,7 +76,8 @@ def mode_labels(model: GearModel) -> tuple[str, ...]:
 
 
 # ----- equilibrium and linearisation -----------------------------------------------------------
-def straight_running(model: GearModel, params: Parameters, V, *, max_steps: int = 32):
+@model_keyword
+def straight_running(params: Parameters, V, *, model: GearModel | None = None, max_steps: int = 32):
     """The straight-running equilibrium on a flat runway, refined by Newton. Jittable.
 
     Args:
@@ -88,6 +90,7 @@ def straight_running(model: GearModel, params: Parameters, V, *, max_steps: int 
         (y_eq, ok): the equilibrium state, shape (n_states,), and whether Newton
         converged (where it did not, `y_eq` is the model's own guess).
     """
+    model = default_model(model)
     guess = jnp.asarray(model.equilibrium(params, V), jnp.float64)
 
     def fn(y, args):
@@ -105,21 +108,25 @@ def straight_running(model: GearModel, params: Parameters, V, *, max_steps: int 
 
 def _linearise_checked(model: GearModel, params: Parameters, V):
     """The Jacobian at the straight-running equilibrium and whether that equilibrium converged."""
-    y_eq, ok = straight_running(model, params, V)
+    y_eq, ok = straight_running(params, V, model=model)
     return jax.jacfwd(lambda y: model.rhs(0.0, y, params, V, _FLAT))(y_eq), ok
 
 
-def linearise(model: GearModel, params: Parameters, V) -> Float[Array, "state state"]:
+@model_keyword
+def linearise(params: Parameters, V, *, model: GearModel | None = None) -> Float[Array, "state state"]:
     """The Jacobian d(rhs)/dy at the straight-running equilibrium, 1/s units per state. Jittable.
 
     Differentiable in `params` and `V` (through the equilibrium solve).
     """
+    model = default_model(model)
     return _linearise_checked(model, params, V)[0]
 
 
-def spectral_abscissa(model: GearModel, params: Parameters, V) -> Float[Array, ""]:
+@model_keyword
+def spectral_abscissa(params: Parameters, V, *, model: GearModel | None = None) -> Float[Array, ""]:
     """The largest real part of the eigenvalues at speed V, 1/s. Jittable and differentiable."""
-    return jnp.max(jnp.linalg.eigvals(linearise(model, params, V)).real)
+    model = default_model(model)
+    return jnp.max(jnp.linalg.eigvals(linearise(params, V, model=model)).real)
 
 
 class Modes(NamedTuple):
@@ -150,12 +157,14 @@ class Modes(NamedTuple):
     equilibrium_ok: Bool[Array, ""]
 
 
-def modes(model: GearModel, params: Parameters, V) -> Modes:
+@model_keyword
+def modes(params: Parameters, V, *, model: GearModel | None = None) -> Modes:
     """Eigenvalues, eigenvectors and named modes at speed V (m/s). Jittable.
 
     Not differentiable (JAX differentiates eigenvalues, not eigenvectors); use
     `spectral_abscissa` or `critical_speed_sensitivities` for derivatives.
     """
+    model = default_model(model)
     J, ok = _linearise_checked(model, params, V)
     w, R = jnp.linalg.eig(J)
     # Least damped first; within a conjugate pair the positive frequency first.

@@ -13,6 +13,7 @@ from .. import _interrupts
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import G_STANDARD, Parameters, check_arg
 from ._arguments import _check_params, _flatten_batch
 from ._critical import CriticalSpeeds, critical_speeds
@@ -65,14 +66,15 @@ def _batch_with(params: Parameters, values: dict, load_rule: bool, g: float) -> 
     return batch
 
 
+@model_keyword
 def hopf_curve(
-    model: GearModel,
     params: Parameters | None,
     y: str,
     y_values,
     v_min: float = 0.5,
     v_max: float = 90.0,
     *,
+    model: GearModel | None = None,
     load_rule: bool | None = None,
     g: float = G_STANDARD,
     **kwargs,
@@ -92,6 +94,7 @@ def hopf_curve(
     Returns:
         `CriticalSpeeds` with batch shape (len(y_values),).
     """
+    model = default_model(model)
     params = _check_params(model, params)
     if y == SPEED:
         raise ArgumentError("y", y, "a parameter key (the Hopf curve gives the speed)")
@@ -100,7 +103,7 @@ def hopf_curve(
         load_rule = y == "M_s"
     if load_rule and not ("M_s" in params.INFO and "F_z" in params.INFO):
         raise ArgumentError("load_rule", load_rule, f"models with M_s and F_z (not '{model.name}')")
-    return critical_speeds(model, _batch_with(params, {y: yv}, load_rule, g), v_min, v_max, **kwargs)
+    return critical_speeds(_batch_with(params, {y: yv}, load_rule, g), v_min, v_max, **kwargs, model=model)
 
 
 _MAP_CHUNK = 256
@@ -109,7 +112,7 @@ _MAP_CHUNK = 256
 @eqx.filter_jit
 def _map_core(model, params, V):
     def one(p, v):
-        m = modes(model, p, v)
+        m = modes(p, v, model=model)
         return m.eigenvalues[0].real, m.dominant[0]
 
     return jax.vmap(one)(params, V)
@@ -129,14 +132,15 @@ def _axis_values(model, params, name, values, axis_arg):
     return arr
 
 
+@model_keyword
 def stability_map(
-    model: GearModel,
     params: Parameters | None,
     x: str,
     x_values,
     y: str,
     y_values,
     *,
+    model: GearModel | None = None,
     speed: float | None = None,
     load_rule: bool | None = None,
     g: float = G_STANDARD,
@@ -156,6 +160,7 @@ def stability_map(
     Returns:
         `StabilityMap` with `max_real_part` of shape (len(y_values), len(x_values)).
     """
+    model = default_model(model)
     import time
 
     params = _check_params(model, params)
@@ -208,11 +213,12 @@ def stability_map(
 # ----- root locus -------------------------------------------------------------------------------
 @eqx.filter_jit
 def _locus_core(model, params, speeds):
-    m = jax.vmap(lambda v: modes(model, params, v))(speeds)
+    m = jax.vmap(lambda v: modes(params, v, model=model))(speeds)
     return m.eigenvalues, m.dominant
 
 
-def root_locus(model: GearModel, params: Parameters | None, speeds) -> dict[str, np.ndarray]:
+@model_keyword
+def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = None) -> dict[str, np.ndarray]:
     """Every eigenvalue and its mode along a list of speeds (one batched call).
 
     Args:
@@ -224,6 +230,7 @@ def root_locus(model: GearModel, params: Parameters | None, speeds) -> dict[str,
         {"speeds": (nV,) m/s, "eigenvalues": (nV, n) complex 1/s, sorted least damped
         first at each speed, "dominant": (nV, n) coordinate index, "mode_names": tuple}.
     """
+    model = default_model(model)
     params = _check_params(model, params)
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set")

@@ -15,6 +15,7 @@ import numpy as np
 
 from .._errors import ArgumentError
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
 from ._arguments import _check_params
 from ._linearise import linearise, modes
@@ -24,9 +25,9 @@ __all__ = ["critical_speed_sensitivities"]
 
 def _eigen_derivatives(model, params, V):
     """dRe(lambda_c)/dp per field, dRe(lambda_c)/dV and lambda_c, the least damped eigenvalue."""
-    m = modes(model, params, V)
+    m = modes(params, V, model=model)
     r, l_ = m.right[:, 0], m.left[0, :]
-    dJ_dp, dJ_dV = jax.jacfwd(lambda p, v: linearise(model, p, v), argnums=(0, 1))(params, V)
+    dJ_dp, dJ_dV = jax.jacfwd(lambda p, v: linearise(p, v, model=model), argnums=(0, 1))(params, V)
     # First-order perturbation of a simple eigenvalue: dlambda = l (dJ) r with l r = 1.
     dre = jax.tree_util.tree_map(lambda dJ: jnp.real(l_ @ dJ @ r), dJ_dp)
     return dre, jnp.real(l_ @ dJ_dV @ r), m.eigenvalues[0]
@@ -60,7 +61,13 @@ def _check_on_axis(speeds, lam, name="speeds") -> None:
                             f"critical_speeds); here max Re lambda = {float(lam.real.ravel()[i]):.6g} 1/s")
 
 
-def critical_speed_sensitivities(model: GearModel, params: Parameters, speeds) -> list[dict[str, float]]:
+@model_keyword
+def critical_speed_sensitivities(
+    params: Parameters,
+    speeds,
+    *,
+    model: GearModel | None = None,
+) -> list[dict[str, float]]:
     """The derivative of each critical speed with respect to every parameter.
 
     Implicit function theorem on the crossing condition Re(lambda_c(V, p)) = 0:
@@ -75,6 +82,7 @@ def critical_speed_sensitivities(model: GearModel, params: Parameters, speeds) -
     Returns:
         One dict per speed: {parameter key: dV_c/dp in (m/s) per unit of the parameter}.
     """
+    model = default_model(model)
     params = _check_params(model, params)
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set")

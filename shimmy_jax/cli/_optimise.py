@@ -56,9 +56,9 @@ def _cmd_sensitivity(args) -> int:
         what = (f"{settings.measure} amplitude of psi over the last {settings.window:g} s of a "
                 f"{settings.t_final:g} s run")
         mode = f"{args.mode} mode"
-    report = critical_speeds(model, params, v_min, v_max).report()
+    report = critical_speeds(params, v_min, v_max, model=model).report()
     crit = report.critical_speeds_mps
-    d_crit = critical_speed_sensitivities(model, params, crit) if crit else []
+    d_crit = critical_speed_sensitivities(params, crit, model=model) if crit else []
     keys = list(d_amp)
     values = {k: float(getattr(params, k)) for k in keys}
     amp_norm = np.array([d_amp[k] * values[k] / amp for k in keys])
@@ -161,9 +161,10 @@ def _cmd_tune_risk(args, model, params) -> int:
             raise ArgumentError("c_bounds", (args.c_min, args.c_max), "0 < lower < upper (N m s/rad)")
     out = prepare_out(args.out, ["tuning_risk.json", "tuned_params.toml"], args.force) if args.out else None
     with translate_errors(flags):
-        r = tune_damper_risk(model, params, dists, args.v_min, args.v_max, max_risk=max_risk, samples=args.samples,
-                             seed=args.seed, load_rule=args.load_rule, c_bounds=(args.c_min, args.c_max),
-                             criterion=args.risk_criterion)
+        r = tune_damper_risk(
+            params, dists, args.v_min, args.v_max, max_risk=max_risk, samples=args.samples, seed=args.seed,
+            load_rule=args.load_rule, c_bounds=(args.c_min, args.c_max), criterion=args.risk_criterion, model=model,
+        )
     data = r.to_json_dict()
     if out is not None:
         write_json(out / "tuning_risk.json", dict(data, message=r.message, criterion=args.risk_criterion,
@@ -219,8 +220,10 @@ def _cmd_tune(args) -> int:
     files = ["tuning.png", "tuning_log.csv", "tuning.json", "tuned_params.toml"]
     out = prepare_out(args.out, files, args.force) if args.out is not None else None
     with translate_errors(_TUNE_FLAGS):
-        r = tune_damper(model, params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
-                        c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations)
+        r = tune_damper(
+            params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
+            c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations, model=model,
+        )
     if out is not None:
         from ..plot._base import save_figure
         from ..plot._optimise import plot_tuning
@@ -264,14 +267,16 @@ def _cmd_calibrate(args) -> int:
     model, params = load_model_and_params(args)
     targets = args.targets or str(resources.files("shimmy_jax").joinpath("presets", "paper_targets.toml"))
     with translate_errors({"targets_file": "--targets"}):
-        cases, free = load_targets(targets, model)
+        cases, free = load_targets(targets, model=model)
     if args.max_steps < 1:
         raise ArgumentError("--max-steps", args.max_steps, "an integer >= 1 (least-squares steps per restart)")
     check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
     files = ["calibration.json", "calibrated_params.toml"]
     out = prepare_out(args.out, files, args.force) if args.out is not None else None
-    r = calibrate(model, params, cases, free, fit_amplitudes=not args.no_amplitudes, v_min=args.v_min,
-                  v_max=args.v_max, max_steps=args.max_steps)
+    r = calibrate(
+        params, cases, free, fit_amplitudes=not args.no_amplitudes, v_min=args.v_min, v_max=args.v_max,
+        max_steps=args.max_steps, model=model,
+    )
     if out is not None:
         write_json(out / "calibration.json", json.loads(r.to_json()))
         write_text(out / "calibrated_params.toml", r.params.to_toml())

@@ -158,10 +158,12 @@ def _cmd_risk(args) -> int:
     out = prepare_out(args.out, FILES, args.force)
     speeds = np.linspace(lo, hi, args.n_v)
     try:
-        result = risk(model, params, dists, speeds, samples=args.samples, seed=args.seed, measure=args.measure,
-                      limit=limit, load_rule=args.load_rule, sweep_options=sweep_options, chunk_size=args.chunk_size,
-                      target_ci=target, max_samples=args.max_samples, out_dir=out / CHUNK_DIR, overwrite=args.force,
-                      progress=not args.no_progress, devices=one_cpu_device(args))
+        result = risk(
+            params, dists, speeds, samples=args.samples, seed=args.seed, measure=args.measure, limit=limit,
+            load_rule=args.load_rule, sweep_options=sweep_options, chunk_size=args.chunk_size, target_ci=target,
+            max_samples=args.max_samples, out_dir=out / CHUNK_DIR, overwrite=args.force,
+            progress=not args.no_progress, devices=one_cpu_device(args), model=model,
+        )
     except ArgumentError as exc:
         if exc.key == "out_dir":
             locked = "lock" in (exc.reason or "")

@@ -201,7 +201,9 @@ def _cmd_rollout(args) -> int:
                                 exc.reason) from None
         raise
     # The whole band (its Hopf edges), not only the part the run passes through.
-    band = frozen_band(model, params, 0.5, min(model.max_speed, max(90.0, 1.2 * float(np.nanmax(result.speed_mps)))))
+    band = frozen_band(
+        params, 0.5, min(model.max_speed, max(90.0, 1.2 * float(np.nanmax(result.speed_mps)))), model=model,
+    )
     with atomic_path(out / "rollout.csv") as tmp:
         result.to_csv(tmp)
     with atomic_path(out / "rollout.png") as tmp:

@@ -87,11 +87,11 @@ def _cmd_stability(args) -> int:
     if args.out is not None:
         files = ["stability.json", "root_locus.png", "stability_map.png", "params.toml"]
         out = prepare_out(args.out, files, args.force)
-    result = st.critical_speeds(model, params, v_min, v_max, n_grid=n_grid)
+    result = st.critical_speeds(params, v_min, v_max, n_grid=n_grid, model=model)
     report = result.report()
     sens = []
     if args.sensitivities and report.critical_speeds_mps:
-        sens = st.critical_speed_sensitivities(model, params, report.critical_speeds_mps)
+        sens = st.critical_speed_sensitivities(params, report.critical_speeds_mps, model=model)
     elif args.sensitivities:
         print(f"shimmy-jax stability: no critical speed in {v_min:g}-{v_max:g} m/s, so no sensitivities "
               "(the list is empty)", file=sys.stderr)
@@ -102,7 +102,7 @@ def _cmd_stability(args) -> int:
         print("shimmy-jax stability: warning: more crossings than could be kept; the list is incomplete",
               file=sys.stderr)
     sens_json = [{"speed_mps": c["speed_mps"], "dV_dp": d} for c, d in zip(report.crossings, sens)]
-    freeplay = st.freeplay_linearisations(model, params, v_min, v_max, n_grid=n_grid)
+    freeplay = st.freeplay_linearisations(params, v_min, v_max, n_grid=n_grid, model=model)
     if args.json:
         obj = json.loads(report.to_json())
         if args.sensitivities:
@@ -132,13 +132,13 @@ def _cmd_stability(args) -> int:
         if freeplay is not None:
             obj["freeplay"] = freeplay
         write_json(out / "stability.json", obj)
-        locus = st.root_locus(model, params, np.linspace(v_min, v_max, 300))
+        locus = st.root_locus(params, np.linspace(v_min, v_max, 300), model=model)
         title = f"{model.name}: {report.verdict()}"
         with atomic_path(out / "root_locus.png") as tmp:
             save_figure(plot_root_locus(locus, report, title=title), tmp)
         xs, ys = np.linspace(v_min, v_max, n_map), np.linspace(y_lo, y_hi, n_map)
-        smap = st.stability_map(model, params, "speed", xs, y, ys)
-        hopf = st.hopf_curve(model, params, y, ys, v_min, v_max, load_rule=smap.load_rule, n_grid=n_grid)
+        smap = st.stability_map(params, "speed", xs, y, ys, model=model)
+        hopf = st.hopf_curve(params, y, ys, v_min, v_max, load_rule=smap.load_rule, n_grid=n_grid, model=model)
         with atomic_path(out / "stability_map.png") as tmp:
             save_figure(plot_stability_map(smap, hopf, title=f"{model.name}: speed x {y}"), tmp)
         write_text(out / "params.toml", params.to_toml())
@@ -183,10 +183,10 @@ def _cmd_stability_map(args) -> int:
                       args.force)
     xs, ys = np.linspace(x_lo, x_hi, nx), np.linspace(y_lo, y_hi, ny)
     load_rule = False if args.fixed_load else None
-    smap = st.stability_map(model, params, args.x, xs, args.y, ys, speed=speed, load_rule=load_rule)
+    smap = st.stability_map(params, args.x, xs, args.y, ys, speed=speed, load_rule=load_rule, model=model)
     hopf = None
     if args.x == "speed":
-        hopf = st.hopf_curve(model, params, args.y, ys, x_lo, x_hi, load_rule=smap.load_rule)
+        hopf = st.hopf_curve(params, args.y, ys, x_lo, x_hi, load_rule=smap.load_rule, model=model)
     with atomic_path(out / "stability_map.csv") as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh)
         w.writerow([f"{args.x} [{smap.units[0]}]", f"{args.y} [{smap.units[1]}]", "max_real_part [1/s]",

@@ -41,6 +41,7 @@ from .._errors import ArgumentError, ShimmyError
 from ..analysis._critical import critical_speeds
 from ..analysis._linearise import straight_running
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import G_STANDARD, Parameters
 from ..models._runway import FlatRunway
 from ._targets import CalibrationCase
@@ -140,7 +141,7 @@ def evaluate_case(model: GearModel, params: Parameters, case: CalibrationCase, v
     from ..analysis._shooting import find_cycle
 
     p = _case_params(params, case)
-    rep = critical_speeds(model, p, v_min, v_max).report()
+    rep = critical_speeds(p, v_min, v_max, model=model).report()
     out = {"critical_speeds_mps": rep.critical_speeds_mps, "amplitude_rad": None, "cycle": None, "note": "",
            "directions": [1 if c["direction"] == "unstable" else -1 for c in rep.crossings]}
     if with_amplitude and case.amplitude_rad is not None:
@@ -226,9 +227,21 @@ def _rows(model, params, cases, v_min, v_max, with_amplitude):
     return rows, evals
 
 
-def calibrate(model: GearModel, base: Parameters, cases: list[CalibrationCase], free: dict, *,
-              fit_amplitudes: bool = True, v_min: float = 0.5, v_max: float = 90.0, max_steps: int = 60,
-              rtol: float = 1e-8, atol: float = 1e-8, restarts: int = 3) -> CalibrationResult:
+@model_keyword
+def calibrate(
+    base: Parameters,
+    cases: list[CalibrationCase],
+    free: dict,
+    *,
+    model: GearModel | None = None,
+    fit_amplitudes: bool = True,
+    v_min: float = 0.5,
+    v_max: float = 90.0,
+    max_steps: int = 60,
+    rtol: float = 1e-8,
+    atol: float = 1e-8,
+    restarts: int = 3,
+) -> CalibrationResult:
     """Fits the `free` parameters to the cases' targets by Levenberg-Marquardt (optimistix).
 
     Args:
@@ -250,6 +263,7 @@ def calibrate(model: GearModel, base: Parameters, cases: list[CalibrationCase], 
     Raises:
         ArgumentError: when the start has fewer critical speeds than a case targets (nothing to track).
     """
+    model = default_model(model)
     keys = tuple(free)
     for k in keys:
         lo, hi = free[k]
@@ -261,7 +275,7 @@ def calibrate(model: GearModel, base: Parameters, cases: list[CalibrationCase], 
         # The Hopf-speed residuals linearise at model.equilibrium(); check that it is exact here.
         p = _case_params(base, case)
         for v in (v_min, 0.5 * (v_min + v_max), v_max):
-            y_eq, ok = straight_running(model, p, v)
+            y_eq, ok = straight_running(p, v, model=model)
             guess = np.asarray(model.equilibrium(p, v))
             if not bool(ok) or np.max(np.abs(np.asarray(y_eq) - guess)) > 1e-9:
                 raise ArgumentError("model", model.name, "a model whose equilibrium() is its exact straight-running "

@@ -26,7 +26,7 @@ def _real_parts(model, params, speeds, loads):
 
     def one(v, fz):
         p = eqx.tree_at(lambda q: q.F_z, params, fz)
-        return jnp.linalg.eigvals(linearise(model, p, v)).real
+        return jnp.linalg.eigvals(linearise(p, v, model=model)).real
 
     return jax.vmap(lambda v: jax.vmap(lambda fz: one(v, fz))(loads))(speeds)
 

@@ -48,6 +48,7 @@ import optax
 from .._errors import ArgumentError
 from ..analysis._arguments import check_speed_range
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
 from ._objective import _objective_and_grad, max_real_part_check
 
@@ -157,12 +158,13 @@ def check_tune_args(model, params, v_min, v_max, *, fz_range=None, margin=0.0, f
 
 
 
+@model_keyword
 def tune_damper(
-    model: GearModel,
     params: Parameters,
     v_min: float = 1.0,
     v_max: float = 80.0,
     *,
+    model: GearModel | None = None,
     fz_range: tuple[float, float] | None = None,
     margin: float = 0.0,
     free: Sequence[str] = ("C_psi",),
@@ -202,6 +204,7 @@ def tune_damper(
     Raises:
         ArgumentError: for bad ranges, bounds or free parameters.
     """
+    model = default_model(model)
     v_min, v_max, margin, free, c_lo, c_hi, k_lo, k_hi, loads = check_tune_args(
         model, params, v_min, v_max, fz_range=fz_range, margin=margin, free=free, c_bounds=c_bounds,
         k_bounds=k_bounds, n_speeds=n_speeds, n_loads=n_loads, n_check=n_check, iterations=iterations)

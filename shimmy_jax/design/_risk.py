@@ -47,6 +47,7 @@ import numpy as np
 
 from .._errors import ArgumentError
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
 from ._risk_chunks import _ChunkSource, _open_store, _run_chunks, _settings, _Tally
 from ._risk_measures import _worst_nominal_speed
@@ -150,12 +151,13 @@ def _check_devices(devices, measure, sweep_options) -> list:
 
 
 # ----- the run ------------------------------------------------------------------------------------
+@model_keyword
 def risk(
-    model: GearModel,
     params: Parameters | None,
     uncertain: list[Uncertain],
     speeds,
     *,
+    model: GearModel | None = None,
     samples: int = 10_000,
     seed: int = 0,
     measure: str = "stability",
@@ -209,6 +211,7 @@ def risk(
         ParameterError: when a draw leaves a key's valid range (key, value and sample named).
         SweepInterrupted: on SIGINT; the finished chunks are kept in `out_dir`.
     """
+    model = default_model(model)
     params, uncertain = _check_sets(model, params, uncertain, load_rule)
     v = _check_speeds(model, speeds)
     samples = _check_int("samples", samples, 1, MAX_SAMPLES)

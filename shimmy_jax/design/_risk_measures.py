@@ -20,7 +20,7 @@ from .. import _interrupts
 def _abscissa_speeds(model, params, speeds):
     from ..analysis._linearise import spectral_abscissa
 
-    return jax.vmap(lambda v: spectral_abscissa(model, params, v))(speeds)
+    return jax.vmap(lambda v: spectral_abscissa(params, v, model=model))(speeds)
 
 
 def _worst_nominal_speed(model, nom, speeds) -> float:
@@ -33,7 +33,7 @@ def _worst_nominal_speed(model, nom, speeds) -> float:
 def _abscissa_batch(model, params, v):
     from ..analysis._linearise import spectral_abscissa
 
-    return jax.vmap(lambda p: spectral_abscissa(model, p, v))(params)
+    return jax.vmap(lambda p: spectral_abscissa(p, v, model=model))(params)
 
 
 def _abscissa_at(model, params, v, devices=None):

@@ -17,6 +17,7 @@ import numpy as np
 
 from .._errors import ArgumentError
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_value
 from ._risk import DEFAULT_CHUNK, MAX_SAMPLES, _check_int
 from ._risk_samples import draw_params
@@ -78,7 +79,7 @@ def _surrogate(model, batch, c_scale, u, speeds, soft_v, soft_p):
 
     def f(u):
         p = eqx.tree_at(lambda q: q.C_psi, batch, c_scale * jnp.exp(u))
-        a = jax.vmap(lambda q: jax.vmap(lambda v: spectral_abscissa(model, q, v))(speeds))(p)  # (M, S)
+        a = jax.vmap(lambda q: jax.vmap(lambda v: spectral_abscissa(q, v, model=model))(speeds))(p)  # (M, S)
         # A soft maximum over speed, between max - soft_v log S and max: never above the true maximum.
         m = soft_v * (jax.scipy.special.logsumexp(a / soft_v, axis=1) - jnp.log(a.shape[1]))
         return jnp.log(jnp.mean(jax.nn.sigmoid(m / soft_p)))
@@ -266,13 +267,14 @@ def _tune_message(converged, lo, hi, c_lo, c_hi, n_any, samples) -> str:
     return f"smallest C_psi bracketed in [{lo:.6g}, {hi:.6g}] N m s/rad; the end below the level is returned"
 
 
+@model_keyword
 def tune_damper_risk(
-    model: GearModel,
     params: Parameters,
     uncertain: list[Uncertain],
     v_min: float = 1.0,
     v_max: float = 80.0,
     *,
+    model: GearModel | None = None,
     max_risk: float = 1e-3,
     samples: int = 10_000,
     seed: int = 0,
@@ -307,6 +309,7 @@ def tune_damper_risk(
     Raises:
         ArgumentError: for bad arguments (named); ParameterError when a draw leaves a key's range.
     """
+    model = default_model(model)
     params, v_min, v_max = _check_design(model, params, v_min, v_max, max_risk, criterion)
     c_lo, c_hi = _check_bounds(c_bounds)
     samples = _check_int("samples", samples, 1, MAX_SAMPLES)

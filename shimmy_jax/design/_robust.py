@@ -15,6 +15,7 @@ import optax
 
 from .._errors import ArgumentError
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
 from ._objective import _with
 
@@ -58,13 +59,14 @@ class RobustResult:
                 + f"; {len(self.log)} iterations, {skipped} skipped after a failed solve")
 
 
+@model_keyword
 def robust_minimise(
-    model: GearModel,
     params: Parameters,
     speeds,
     runways,
     bounds: dict,
     *,
+    model: GearModel | None = None,
     settings=None,
     iterations: int = 20,
     learning_rate: float = 0.1,
@@ -96,6 +98,7 @@ def robust_minimise(
     Returns:
         `RobustResult`.
     """
+    model = default_model(model)
     from ..simulation._gradients import AmplitudeSettings, _batch_values_and_grads, _stack_runways, amplitude_gradients
 
     settings = AmplitudeSettings(t_final=2.0, window=0.5, psi0=0.05, rtol=1e-7, atol=1e-9,

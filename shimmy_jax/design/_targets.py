@@ -11,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import tomllib
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -18,6 +19,7 @@ import numpy as np
 
 from .._errors import ParameterError
 from ..models import GearModel
+from ..models._convention import default_model
 from ..models._params import check_arg
 
 __all__ = ["CalibrationCase", "load_targets", "parse_free"]
@@ -95,8 +97,10 @@ def _case_from(obj: Mapping, i: int, model: GearModel, source: str) -> Calibrati
                            amplitude_speed_mps=amp_v, weight=weight)
 
 
-def load_targets(path: str | Path, model: GearModel) -> tuple[list[CalibrationCase], dict]:
-    """Reads a target file (TOML or JSON by extension).
+def load_targets(path: str | Path, *args, model: GearModel | None = None) -> tuple[list[CalibrationCase], dict]:
+    """Reads a target file (TOML or JSON by extension) for `model` (default: the paper's `NLG5()`).
+
+    The older call `load_targets(path, model)` still works for one release, with a `DeprecationWarning`.
 
     Layout (TOML shown; JSON has the same keys)::
 
@@ -119,6 +123,13 @@ def load_targets(path: str | Path, model: GearModel) -> tuple[list[CalibrationCa
     Raises:
         ParameterError: for an unreadable file, an unknown key or a bad value (naming the file and case).
     """
+    if args:
+        if len(args) > 1 or model is not None:
+            raise TypeError("load_targets() takes the path and model= (one model)")
+        warnings.warn("load_targets(path, model) is deprecated and will be removed in the next release; "
+                      "call load_targets(path, model=model)", DeprecationWarning, stacklevel=2)
+        model = args[0]
+    model = default_model(model)
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")

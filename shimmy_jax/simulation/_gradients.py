@@ -107,8 +107,10 @@ def _amplitude_core(model, params, V, runway, settings: AmplitudeSettings, adjoi
     """(amplitude in rad, status code) of one run. Jittable and differentiable."""
     ts = jnp.asarray(settings.save_times)
     y0 = model.initial_state(params, V, settings.psi0)
-    out = solve(model, params, V, runway, y0, ts, rtol=settings.rtol, atol=settings.atol,
-                max_steps=settings.steps, adjoint=adjoint)
+    out = solve(
+        params, V, runway, y0, ts, rtol=settings.rtol, atol=settings.atol, max_steps=settings.steps, adjoint=adjoint,
+        model=model,
+    )
     k = model.index(model.angle)
     eq = model.equilibrium(params, V)[k]
     x = out.ys[1:, k]

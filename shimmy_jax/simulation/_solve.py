@@ -19,6 +19,7 @@ from jaxtyping import Array, Float, Int
 
 from .._errors import ArgumentError
 from ..models import GearModel
+from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
 from ..models._runway import Runway
 
@@ -91,14 +92,15 @@ def _status_code(result, ys) -> Int[Array, ""]:
     return code.astype(jnp.int32)
 
 
+@model_keyword
 def solve(
-    model: GearModel,
     params: Parameters,
     V,
     runway: Runway,
     y0: Float[Array, " state"],
     ts: Float[Array, " n_save"],
     *,
+    model: GearModel | None = None,
     rtol=DEFAULT_RTOL,
     atol=DEFAULT_ATOL,
     max_steps: int = 100_000,
@@ -125,6 +127,7 @@ def solve(
     Returns:
         `SolveOutput`; never raises on a failed solve (see its `status`).
     """
+    model = default_model(model)
     V = jnp.asarray(V, jnp.float64)
     ts = jnp.asarray(ts, jnp.float64)
     event = None

@@ -270,8 +270,8 @@ def _keep_trajectories(args: SweepArgs, keep) -> dict:
         rw = runway.realise(jax.random.fold_in(jax.random.key(args.seed), ir)) if isinstance(runway, RoughRunway) \
             else runway
         y0 = model.initial_state(p0, V, args.psi0)
-        sol = _solve_jit(model, p0, V, rw, y0, grid, rtol=jnp.asarray(args.rtol), atol=jnp.asarray(args.atol),
-                         max_steps=args.max_steps)
+        sol = _solve_jit(p0, V, rw, y0, grid, model=model, rtol=jnp.asarray(args.rtol),
+                         atol=jnp.asarray(args.atol), max_steps=args.max_steps)
         out[index] = {"ts": np.asarray(grid), "ys": np.asarray(sol.ys), "status": STATUS_NAMES[int(sol.status)],
                       "state_names": model.state_names}
     return out

@@ -36,9 +36,9 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     out = Path(out)
     t7, s = Thota7(), Somieski()
     loads7 = np.linspace(30e3, 120e3, 19 if quick else 91)
-    crit7 = hopf_curve(t7, Thota7Params.defaults(), "F_z", loads7, 0.5, 90.0)
+    crit7 = hopf_curve(Thota7Params.defaults(), "F_z", loads7, 0.5, 90.0, model=t7)
     loads_s = np.linspace(8e3, 20e3, 13 if quick else 61)
-    crit_s = hopf_curve(s, SomieskiParams.defaults(), "F_z", loads_s, 1.0, 300.0)
+    crit_s = hopf_curve(SomieskiParams.defaults(), "F_z", loads_s, 1.0, 300.0, model=s)
     branch = None
     if not quick:
         branch = continue_cycles(Thota7Params.defaults().replace(F_z=50e3), 30.0, model=t7, v_min=0.5, v_max=90.0,

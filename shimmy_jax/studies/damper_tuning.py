@@ -30,14 +30,16 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     model = NLG5()
     before = paper_params(750.0)
     loads = (750.0 * G, 1000.0 * G)
-    res = tune_damper(model, before, 1.0, 80.0, fz_range=loads, margin=0.0,
-                      n_speeds=20 if quick else 60, n_check=101 if quick else 401, iterations=30 if quick else 200)
+    res = tune_damper(
+        before, 1.0, 80.0, fz_range=loads, margin=0.0, n_speeds=20 if quick else 60, n_check=101 if quick else 401,
+        iterations=30 if quick else 200, model=model,
+    )
     after = res.params
     fz = np.linspace(*loads, 3)
     curves = {}
     for label, p in (("before", before), ("after", after)):
         batch = p.replace(F_z=fz)
-        curves[label] = critical_speeds(model, batch, 1.0, 80.0, n_grid=120 if quick else 400)
+        curves[label] = critical_speeds(batch, 1.0, 80.0, n_grid=120 if quick else 400, model=model)
     speeds = np.linspace(1.0, 80.0, 16 if quick else 120)
     # Both amplitude sweeps in one batched call: the parameter sets before and after as a batch axis.
     both = before.replace(F_z=loads[1], C_psi=np.array([float(before.C_psi), float(after.C_psi)]),

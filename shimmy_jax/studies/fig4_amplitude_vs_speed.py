@@ -42,7 +42,7 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
     speeds = np.linspace(0.5, 80.0, n_v)
     flat = sweep(params, speeds, None, 1, t_final=t_final, window=1.0, progress=False)
     rough = sweep(params, speeds, RoughRunway(), n_r, seed=seed, t_final=t_final, window=1.0, progress=False)
-    crit = critical_speeds(NLG5(), params, 0.5, 80.0)
+    crit = critical_speeds(params, 0.5, 80.0, model=NLG5())
     reports = [crit.report(i) for i in range(len(masses))]
     branches = []
     if not quick:

@@ -103,7 +103,7 @@ def _gap_map(model, kw: dict, quick: bool) -> _GapMap:
     amp_map = gmap.amplitude_rad[:, 0, :]  # (speed, gap)
     ratio = amp_map / gaps[None, :]
     cycles = amp_map > 0.5 * gaps[None, :]
-    inside = critical_speeds(model, table1.replace(psi_freeplay=float(gaps[-1])), 0.5, 80.0).report()
+    inside = critical_speeds(table1.replace(psi_freeplay=float(gaps[-1])), 0.5, 80.0, model=model).report()
     return _GapMap(speeds, gaps, amp_map, ratio, cycles, inside, gmap)
 
 
@@ -120,7 +120,7 @@ def _friction(model, t_final: float, window: float, quick: bool) -> _Friction:
     fr = sweep(fric, f_speeds, psi0=psi0s, t_final=max(t_final, 3.0), window=window, progress=False, block=BLOCK)
     level = 0.01
     threshold = fr.threshold_disturbance(level)[:, 0]
-    fric_report = critical_speeds(model, fric, 0.5, 90.0).report()
+    fric_report = critical_speeds(fric, 0.5, 90.0, model=model).report()
     branch = None
     if not quick:
         branch = continue_cycles(fric, 30.0, v_min=0.5, v_max=90.0, psi0=0.05, max_points=80)
@@ -152,7 +152,7 @@ def _damper(model, kw: dict, quick: bool) -> _Damper:
     # The linear necessary condition: the linearisation inside the gap stable over 1-80 m/s (no growth
     # from small disturbances), on a fine C_psi grid in one batched eigenvalue call.
     c_fine = np.geomspace(15.0, 2000.0, 120)
-    lin = critical_speeds(model, gear.replace(C_psi=c_fine), 1.0, 80.0, n_grid=80)
+    lin = critical_speeds(gear.replace(C_psi=c_fine), 1.0, 80.0, n_grid=80, model=model)
     stable_inside = np.all(lin.grid_abscissa < 0, axis=-1)
     good = [i for i in range(c_fine.size) if np.all(stable_inside[i:])]
     c_linearised = float(c_fine[good[0]]) if good else None

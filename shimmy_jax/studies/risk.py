@@ -42,7 +42,7 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     dists = parse_uncertain(specs, type(base))
     n, chunk, n_v = (1024, 1024, 40) if quick else (100_000, 8192, 100)
     speeds = np.linspace(1.0, 80.0, n_v)
-    r = risk(model, base, dists, speeds, samples=n, chunk_size=chunk, load_rule=True, progress=False)
+    r = risk(base, dists, speeds, samples=n, chunk_size=chunk, load_rule=True, progress=False, model=model)
     save_figure(plot_risk(r, title=f"calibrated gear, M_s 675-825 kg, {n} samples"), out / "risk.png")
     rows = [(v, v * 3.6, int(k), r.samples, p, lo, hi) for v, k, p, lo, hi in
             zip(r.speeds_mps, r.unstable_counts, r.p_unstable, r.ci95_low, r.ci95_high)]
@@ -50,9 +50,10 @@ def run(out: Path, quick: bool = False) -> StudyResult:
                                         "p_unstable", "ci95_low", "ci95_high"], rows).name
 
     level, n_check = (1e-2, 1024) if quick else (1e-3, 20_000)
-    tuned = tune_damper_risk(model, base, dists, 1.0, 80.0, max_risk=level, samples=n_check, load_rule=True,
-                             n_speeds=n_v, surrogate_samples=128 if quick else 256,
-                             surrogate_speeds=20 if quick else 40)
+    tuned = tune_damper_risk(
+        base, dists, 1.0, 80.0, max_risk=level, samples=n_check, load_rule=True, n_speeds=n_v,
+        surrogate_samples=128 if quick else 256, surrogate_speeds=20 if quick else 40, model=model,
+    )
     i = int(np.argmax(r.p_unstable))
     ranked = sorted(r.drivers.items(), key=lambda kv: -np.nan_to_num(kv[1], nan=-1.0))
     findings = {"samples": r.samples, "p_max": float(r.p_unstable[i]), "p_max_speed_mps": float(r.speeds_mps[i]),

@@ -122,9 +122,9 @@ def _compute(quick: bool) -> _Rollouts:
     model = NLG5()
     params = preset("paper-calibrated")
     v0 = V0_KMH / 3.6
-    band = frozen_band(model, params, 0.5, 90.0)
+    band = frozen_band(params, 0.5, 90.0, model=model)
     grid = np.linspace(0.5, v0, 300 if quick else 1200)
-    sigma = np.asarray(jax.jit(jax.vmap(lambda v: spectral_abscissa(model, params, v)))(jnp.asarray(grid)))
+    sigma = np.asarray(jax.jit(jax.vmap(lambda v: spectral_abscissa(params, v, model=model)))(jnp.asarray(grid)))
     decels = np.array([4.0, 16.0, 64.0]) if quick else np.array([0.5, 1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 64.0, 128.0])
     tol = dict(rtol=1e-5, atol=1e-8) if quick else dict(rtol=1e-7, atol=1e-10)
     predicted, a_crit = entry_exit(grid, sigma, v0, decels)

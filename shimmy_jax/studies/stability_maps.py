@@ -31,8 +31,8 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     speeds = np.linspace(0.5, 90.0, n)
     figures, data, findings, lines = [], [], {}, []
     for y, values in (("M_s", np.linspace(500.0, 1300.0, n)), ("C_psi", np.linspace(0.0, 120.0, n))):
-        smap = stability_map(model, params, "speed", speeds, y, values)
-        hopf = hopf_curve(model, params, y, values, 0.5, 90.0)
+        smap = stability_map(params, "speed", speeds, y, values, model=model)
+        hopf = hopf_curve(params, y, values, 0.5, 90.0, model=model)
         fig = plot_stability_map(smap, hopf=hopf, title=f"speed x {y}" + (" (F_z = M_s g)" if y == "M_s" else ""))
         fname = f"stability_map_speed_{y}.png"
         save_figure(fig, out / fname)
@@ -50,8 +50,8 @@ def run(out: Path, quick: bool = False) -> StudyResult:
         lines.append(f"- speed x {y}: {n} x {n} grid in {smap.run_s:.2f} s (compile {smap.compile_s:.1f} s); "
                      f"unstable on {share * 100:.1f} % of the map.")
     locus_speeds = np.linspace(0.5, 90.0, 60 if quick else 240)
-    locus = root_locus(model, params, locus_speeds)
-    report = critical_speeds(model, params, 0.5, 90.0).report()
+    locus = root_locus(params, locus_speeds, model=model)
+    report = critical_speeds(params, 0.5, 90.0, model=model).report()
     save_figure(plot_root_locus(locus, report, title="root locus, M_s = 750 kg, F_z = M_s g"), out / "root_locus.png")
     figures.append("root_locus.png")
     findings["critical_speeds_750"] = report.critical_speeds_mps

@@ -75,14 +75,14 @@ def standard():
 
 @pytest.fixture(scope="module")
 def standard_report(model, standard):
-    return sj.critical_speeds(model, standard).report()
+    return sj.critical_speeds(standard, model=model).report()
 
 
 _modes_compiled = eqx.filter_jit(st.modes)
 
 
 def _modes_jit(model, params, V):
-    return _modes_compiled(model, params, jnp.asarray(V, jnp.float64))  # V traced: one compilation
+    return _modes_compiled(params, jnp.asarray(V, jnp.float64), model=model)  # V traced: one compilation
 
 
 # ----- eigenvalues and modes ---------------------------------------------------------------------
@@ -139,7 +139,7 @@ def test_table1_stable_everywhere_with_named_least_damped_modes(model):
     """Spec, 'What Table 1 gives': stable for 0.5 <= V <= 90 m/s and 7.36 kN <= F_z <= 12 kN;
     least damped: bending near 286 Hz with real part -0.5 1/s; torsion near 50 Hz, -19 1/s at 20 m/s."""
     F_z = np.linspace(7357.5, 12000.0, 6)
-    res = sj.critical_speeds(model, sj.NLG5Params.defaults().replace(F_z=F_z))
+    res = sj.critical_speeds(sj.NLG5Params.defaults().replace(F_z=F_z), model=model)
     assert res.batch_shape == (6,)
     assert not res.valid.any() and np.all(res.grid_abscissa < 0)
     for j in range(6):
@@ -180,19 +180,19 @@ def test_standard_case_critical_speeds_match_independent_bisection(standard_repo
 
 
 def test_interval_still_unstable_at_v_max_ends_at_v_max(model, standard):
-    rep = sj.critical_speeds(model, standard, 20.0, 40.0).report()
+    rep = sj.critical_speeds(standard, 20.0, 40.0, model=model).report()
     assert rep.critical_speeds_mps == [] and rep.never_crosses
     assert rep.unstable_intervals_mps == [[20.0, 40.0]]
     assert "never crosses: unstable at every speed" in rep.verdict()
-    rep = sj.critical_speeds(model, standard, 0.5, 30.0).report()
+    rep = sj.critical_speeds(standard, 0.5, 30.0, model=model).report()
     assert len(rep.critical_speeds_mps) == 1 and rep.unstable_intervals_mps[0][1] == 30.0
 
 
 def test_batch_equals_loop_of_single_sets(model, standard):
     M_s = np.array([600.0, 750.0, 900.0, 1000.0, 1200.0, 1500.0])
-    batch = sj.hopf_curve(model, standard, "M_s", M_s)  # F_z = M_s g at each point
+    batch = sj.hopf_curve(standard, "M_s", M_s, model=model)  # F_z = M_s g at each point
     for j in (1, 3):
-        single = sj.critical_speeds(model, standard.replace(M_s=M_s[j], F_z=M_s[j] * G))
+        single = sj.critical_speeds(standard.replace(M_s=M_s[j], F_z=M_s[j] * G), model=model)
         np.testing.assert_allclose(batch.speeds[j], single.speeds, rtol=0, atol=1e-9, equal_nan=True)
     # The band widens with M_s (the paper's finding, with F_z = M_s g).
     widths = [np.diff(batch.report(j).unstable_intervals_mps[0])[0] for j in range(4)]
@@ -203,25 +203,25 @@ def test_batch_equals_loop_of_single_sets(model, standard):
 @pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_sensitivities_match_finite_differences(model, standard, standard_report):
     speeds = standard_report.critical_speeds_mps
-    sens = sj.critical_speed_sensitivities(model, standard, speeds)
+    sens = sj.critical_speed_sensitivities(standard, speeds, model=model)
     assert set(sens[0]) == set(standard.keys())
     for key in ("K_psi", "C_psi", "sigma", "I_p", "F_z", "l_g"):
         base = float(np.asarray(getattr(standard, key)))
         h = 1e-3 * abs(base)
-        up = sj.critical_speeds(model, standard.replace(**{key: base + h})).report().critical_speeds_mps
-        dn = sj.critical_speeds(model, standard.replace(**{key: base - h})).report().critical_speeds_mps
+        up = sj.critical_speeds(standard.replace(**{key: base + h}), model=model).report().critical_speeds_mps
+        dn = sj.critical_speeds(standard.replace(**{key: base - h}), model=model).report().critical_speeds_mps
         for i in range(2):
             fd = (up[i] - dn[i]) / (2 * h)
             assert sens[i][key] == pytest.approx(fd, rel=2e-4, abs=1e-7), (key, i)
     # The batched route (every crossing of every set in one call) gives the same numbers.
-    res = sj.critical_speeds(model, standard)
+    res = sj.critical_speeds(standard, model=model)
     batched = res.sensitivities()
     for key in ("K_psi", "sigma"):
         np.testing.assert_allclose(batched[key][:2], [sens[0][key], sens[1][key]], rtol=1e-10)
     assert np.all(np.isnan(batched["K_psi"][2:]))
     # A speed that is not critical is refused.
     with pytest.raises(sj.ArgumentError, match="speeds = 30.0"):
-        sj.critical_speed_sensitivities(model, standard, [30.0])
+        sj.critical_speed_sensitivities(standard, [30.0], model=model)
     # Parameters that cannot move the torsional crossing (c3 only acts at finite amplitude,
     # I_y is used by no equation).
     assert sens[0]["c3"] == 0.0 and sens[0]["I_y"] == 0.0
@@ -236,12 +236,12 @@ def test_sensitivity_agrees_with_root_finder_implicit_adjoint(model, standard, s
     @jax.jit
     def vc(K_psi, C_psi):
         p = eqx.tree_at(lambda q: (q.K_psi, q.C_psi), standard, (K_psi, C_psi))
-        sol = optx.root_find(lambda v, p: st.spectral_abscissa(model, p, v), optx.Newton(rtol=1e-12, atol=1e-12),
+        sol = optx.root_find(lambda v, p: st.spectral_abscissa(p, v, model=model), optx.Newton(rtol=1e-12, atol=1e-12),
                              jnp.asarray(v0 + 1e-3), args=p)
         return sol.value
 
     g = jax.grad(vc, argnums=(0, 1))(standard.K_psi, standard.C_psi)
-    sens = sj.critical_speed_sensitivities(model, standard, [v0])[0]
+    sens = sj.critical_speed_sensitivities(standard, [v0], model=model)[0]
     assert float(g[0]) == pytest.approx(sens["K_psi"], rel=1e-8)
     assert float(g[1]) == pytest.approx(sens["C_psi"], rel=1e-8)
 
@@ -268,7 +268,7 @@ def test_nonzero_equilibrium_is_found_and_linearised(standard):
     for _ in range(3):  # polish with NumPy Newton steps on the central-difference Jacobian
         y_ref = y_ref - np.linalg.solve(fd_jacobian(STANDARD, V, y0=y_ref, offset=offset, h=1e-7), f(y_ref))
     assert np.max(np.abs(f(y_ref))) < 1e-9
-    y_eq, ok = jax.jit(lambda p: st.straight_running(model, p, V))(standard)
+    y_eq, ok = jax.jit(lambda p: st.straight_running(p, V, model=model))(standard)
     assert bool(ok) and abs(y_ref[0]) > 1e-3
     np.testing.assert_allclose(np.asarray(y_eq), y_ref, rtol=1e-9, atol=1e-14)
     ref = np.linalg.eig(fd_jacobian(STANDARD, V, y0=y_ref, offset=offset, h=1e-7))[0]
@@ -285,7 +285,7 @@ def test_thota7_crossings_match_published_values():
     """T7 (7 states, strut bent at straight running: beta_0 != 0) against the critical speeds
     measured with an independent NumPy bisection and recorded in docs/models.md (6 decimals)."""
     model = sj.Thota7()
-    res = sj.critical_speeds(model, None, 0.5, 90.0)
+    res = sj.critical_speeds(None, 0.5, 90.0, model=model)
     rep = res.report()
     assert rep.critical_speeds_mps == pytest.approx([1.432666, 9.765634, 55.777493], abs=1.5e-6)
     assert [c["direction"] for c in rep.crossings] == ["stable", "unstable", "stable"]
@@ -294,7 +294,7 @@ def test_thota7_crossings_match_published_values():
                                atol=0.006)
     assert rep.unstable_intervals_mps[0] == [0.5, rep.critical_speeds_mps[0]]
     assert bool(res.equilibrium_ok)
-    y_eq, ok = jax.jit(lambda p: st.straight_running(model, p, 20.0))(model.Params.defaults())
+    y_eq, ok = jax.jit(lambda p: st.straight_running(p, 20.0, model=model))(model.Params.defaults())
     assert bool(ok) and float(y_eq[model.index("beta")]) == pytest.approx(0.0128, abs=5e-5)
 
 
@@ -302,7 +302,7 @@ def test_thota7_crossings_match_published_values():
 def test_somieski_crossings_match_published_values():
     model = sj.Somieski()
     F_z = np.array([8000.0, 10000.0, 20000.0])
-    res = sj.critical_speeds(model, model.Params.defaults().replace(F_z=F_z), 0.5, 300.0)
+    res = sj.critical_speeds(model.Params.defaults().replace(F_z=F_z), 0.5, 300.0, model=model)
     assert res.report(1).critical_speeds_mps == pytest.approx([49.827812, 217.103747], abs=1.5e-6)
     assert res.report(0).critical_speeds_mps[0] == pytest.approx(80.685892, abs=1.5e-6)
     assert res.report(2).critical_speeds_mps == pytest.approx([23.422541], abs=1.5e-6)
@@ -313,14 +313,15 @@ def test_somieski_crossings_match_published_values():
 def test_stability_map_matches_numpy(model, standard):
     xs = np.array([5.0, 30.0, 80.0])
     ys = np.array([10.0, 15.0, 40.0])
-    smap = sj.stability_map(model, standard, "speed", xs, "C_psi", ys)
+    smap = sj.stability_map(standard, "speed", xs, "C_psi", ys, model=model)
     assert smap.max_real_part.shape == (3, 3) and not smap.load_rule
     for j, c in enumerate(ys):
         for i, v in enumerate(xs):
             assert smap.max_real_part[j, i] == pytest.approx(np_abscissa(dict(STANDARD, C_psi=c), v), abs=1e-6)
     # An M_s axis applies F_z = M_s g; neither axis speed needs a fixed speed.
-    smap = sj.stability_map(model, standard, "M_s", np.array([600.0, 1000.0]), "K_psi",
-                            np.array([2e4, 1e5]), speed=30.0)
+    smap = sj.stability_map(
+        standard, "M_s", np.array([600.0, 1000.0]), "K_psi", np.array([2e4, 1e5]), speed=30.0, model=model,
+    )
     assert smap.load_rule and smap.speed == 30.0
     ref = np_abscissa(dict(STANDARD, M_s=1000.0, F_z=1000.0 * G, K_psi=2e4), 30.0)
     assert smap.max_real_part[0, 1] == pytest.approx(ref, abs=1e-6)
@@ -369,20 +370,20 @@ def test_small_responses_decay_where_stable(standard, V):
 ])
 def test_bad_ranges_are_refused(model, v_min, v_max, match):
     with pytest.raises(sj.ArgumentError, match=match):
-        sj.critical_speeds(model, None, v_min, v_max)
+        sj.critical_speeds(None, v_min, v_max, model=model)
 
 
 def test_other_bad_arguments(model, standard):
     with pytest.raises(sj.ArgumentError, match="n_grid"):
-        sj.critical_speeds(model, standard, n_grid=2)
+        sj.critical_speeds(standard, n_grid=2, model=model)
     with pytest.raises(sj.ArgumentError, match="speed"):
-        sj.stability_map(model, standard, "M_s", [1, 2], "K_psi", [1, 2])
+        sj.stability_map(standard, "M_s", [1, 2], "K_psi", [1, 2], model=model)
     with pytest.raises(sj.ParameterError, match="did you mean 'K_psi'"):
-        sj.stability_map(model, standard, "speed", [1, 2], "K_psy", [1, 2])
+        sj.stability_map(standard, "speed", [1, 2], "K_psy", [1, 2], model=model)
     with pytest.raises(sj.ParameterError, match="M_s = -1.0"):
-        sj.stability_map(model, standard, "speed", [1, 2], "M_s", [-1, 2])
+        sj.stability_map(standard, "speed", [1, 2], "M_s", [-1, 2], model=model)
     with pytest.raises(sj.ArgumentError, match="speeds = -3.0"):
-        sj.critical_speed_sensitivities(model, standard, [-3.0])
+        sj.critical_speed_sensitivities(standard, [-3.0], model=model)
 
 
 # ----- command line ---------------------------------------------------------------------------------

@@ -31,8 +31,10 @@ def test_segmented_solve_equals_one_solve(standard_params, monkeypatch):
     np.testing.assert_allclose(many.ys, one.ys, rtol=1e-12, atol=1e-15)
     # And the unsegmented core `solve` (the sweep's) agrees within rounding.
     model = sj.NLG5()
-    ref = _solve.solve(model, standard_params, 30.0, sj.FlatRunway(), model.initial_state(standard_params, 30.0),
-                          many.ts, max_steps=50_000)
+    ref = _solve.solve(
+        standard_params, 30.0, sj.FlatRunway(), model.initial_state(standard_params, 30.0), many.ts,
+        max_steps=50_000, model=model,
+    )
     assert int(ref.num_steps) == many.num_steps
     np.testing.assert_allclose(many.ys, np.asarray(ref.ys), rtol=1e-9, atol=1e-13)
 

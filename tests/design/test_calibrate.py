@@ -70,9 +70,9 @@ def test_band_fit_reproduces_targets_by_independent_scan(tmp_path):
     path = tmp_path / "t.toml"
     path.write_text(BANDS)
     model = sj.NLG5()
-    cases, free = load_targets(path, model)
+    cases, free = load_targets(path, model=model)
     start = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0)
-    r = calibrate(model, start, cases, free, fit_amplitudes=False)
+    r = calibrate(start, cases, free, fit_amplitudes=False, model=model)
     assert r.converged and not r.at_bound
     assert all(abs(row["residual"]) < 1e-6 for row in r.rows if row["quantity"].startswith("critical"))
     for m_s, target in ((750.0, (54.0, 152.0)), (1000.0, (33.0, 210.0))):
@@ -121,7 +121,7 @@ def test_bad_target_files(tmp_path, text, key):
     path = tmp_path / "t.toml"
     path.write_text(text)
     with pytest.raises(sj.ParameterError, match=key):
-        load_targets(path, sj.NLG5())
+        load_targets(path, model=sj.NLG5())
 
 
 def test_json_targets_and_cli(tmp_path, capsys):

@@ -63,7 +63,7 @@ def standard():
 
 @pytest.fixture(scope="module")
 def tuned(standard):
-    return tune_damper(sj.NLG5(), standard, 1.0, 80.0)
+    return tune_damper(standard, 1.0, 80.0, model=sj.NLG5())
 
 
 @pytest.fixture(scope="module")
@@ -90,14 +90,14 @@ def test_tuned_design_is_stable_on_a_fine_grid(tuned):
 
 @pytest.mark.slow
 def test_margin_is_met_and_costs_damping(standard, tuned):
-    r = tune_damper(sj.NLG5(), standard, 1.0, 80.0, margin=0.2, iterations=60)
+    r = tune_damper(standard, 1.0, 80.0, margin=0.2, iterations=60, model=sj.NLG5())
     assert r.converged and r.C_psi > tuned.C_psi
     assert np_worst(dict(STANDARD, C_psi=r.C_psi), 1.0, 80.0) <= -0.2 + 1e-6
 
 
 def test_impossible_margin_is_reported_not_converged(standard):
     # The bending mode's real part is -C_delta / (2 I_x) = -0.5 1/s whatever C_psi is.
-    r = tune_damper(sj.NLG5(), standard, 1.0, 80.0, margin=0.6, iterations=20)
+    r = tune_damper(standard, 1.0, 80.0, margin=0.6, iterations=20, model=sj.NLG5())
     assert not r.converged
     assert "no stable design inside the bounds" in r.message
     assert r.max_real_part > -0.6
@@ -105,7 +105,7 @@ def test_impossible_margin_is_reported_not_converged(standard):
 
 @pytest.mark.slow
 def test_load_range_needs_more_damping(standard, tuned):
-    r = tune_damper(sj.NLG5(), standard, 1.0, 80.0, fz_range=(6000.0, 12000.0), iterations=60)
+    r = tune_damper(standard, 1.0, 80.0, fz_range=(6000.0, 12000.0), iterations=60, model=sj.NLG5())
     assert r.converged and r.C_psi >= tuned.C_psi
     worst = max(np_worst(dict(STANDARD, C_psi=r.C_psi, F_z=fz), 1.0, 80.0, n=80) for fz in (6000.0, 9000.0, 12000.0))
     assert worst <= 1e-9
@@ -126,7 +126,7 @@ def test_check_agrees_with_numpy(standard):
 ])
 def test_bad_arguments_name_the_argument(standard, kw, key):
     with pytest.raises(sj.ArgumentError, match=key) as info:
-        tune_damper(sj.NLG5(), standard, 1.0, 80.0, **kw)
+        tune_damper(standard, 1.0, 80.0, **kw, model=sj.NLG5())
     assert info.value.key == key and "--" not in info.value.key  # library errors name library arguments
 
 
@@ -166,8 +166,10 @@ def test_robust_minimisation_lowers_the_expected_amplitude(standard, tmp_path):
     runways = [rough.realise(jax.random.PRNGKey(1))]
     settings = AmplitudeSettings(t_final=1.0, window=0.3, psi0=0.05, rtol=1e-7, atol=1e-9, measure="steady")
     bounds = {"K_psi": (1.5e4, 3e4), "C_psi": (10.0, 20.0)}
-    r = robust_minimise(sj.NLG5(), standard, (20.0, 40.0), runways, bounds, settings=settings, iterations=4,
-                        learning_rate=0.1, figure=tmp_path / "robust.png")
+    r = robust_minimise(
+        standard, (20.0, 40.0), runways, bounds, settings=settings, iterations=4, learning_rate=0.1,
+        figure=tmp_path / "robust.png", model=sj.NLG5(),
+    )
     assert r.objective_after < r.objective_before
     assert all(bounds[k][0] <= r.final[k] <= bounds[k][1] for k in bounds)
     assert (tmp_path / "robust.png").exists()
@@ -182,13 +184,16 @@ def test_robust_minimisation_refuses_a_failing_start(standard):
 
     settings = AmplitudeSettings(t_final=0.5, window=0.2, max_steps=20)
     with pytest.raises(sj.ArgumentError, match="lane"):
-        robust_minimise(sj.NLG5(), standard, (30.0,), [sj.FlatRunway()], {"C_psi": (5.0, 50.0)}, settings=settings)
+        robust_minimise(
+            standard, (30.0,), [sj.FlatRunway()], {"C_psi": (5.0, 50.0)}, settings=settings, model=sj.NLG5(),
+        )
 
 
 @pytest.mark.slow
 def test_stiffness_free_within_bounds(standard, tuned):
-    r = tune_damper(sj.NLG5(), standard, 1.0, 80.0, free=("C_psi", "K_psi"), k_bounds=(15000.0, 30000.0),
-                    iterations=150)
+    r = tune_damper(
+        standard, 1.0, 80.0, free=("C_psi", "K_psi"), k_bounds=(15000.0, 30000.0), iterations=150, model=sj.NLG5(),
+    )
     assert r.converged and 15000.0 <= r.K_psi <= 30000.0
     # the optimiser moves K_psi to where less damping is needed, and the damping it finds there is
     # the true minimum for that K_psi (independent NumPy bisection)

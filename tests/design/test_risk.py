@@ -91,7 +91,7 @@ def test_unknown_key_and_range_outside_valid_range():
 def test_draw_outside_range_is_refused_not_clipped(calibrated):
     d = parse_uncertain(["C_psi=normal:15:10"], P)  # C_psi < 0 with probability 7 %
     with pytest.raises(ParameterError) as exc:
-        risk(MODEL, calibrated, d, [20.0], samples=500, chunk_size=500, progress=False)
+        risk(calibrated, d, [20.0], samples=500, chunk_size=500, progress=False, model=MODEL)
     assert exc.value.key == "C_psi" and exc.value.value < 0
     assert "C_psi = -" in str(exc.value) and "never clipped" in str(exc.value) and "sample" in str(exc.value)
 
@@ -197,7 +197,7 @@ def critical_damping(calibrated):
 def test_probability_of_one_monotone_parameter(calibrated, critical_damping):
     p_exact = (critical_damping - C_RANGE[0]) / (C_RANGE[1] - C_RANGE[0])
     d = parse_uncertain([f"C_psi=uniform:{C_RANGE[0]}:{C_RANGE[1]}"], P)
-    r = risk(MODEL, calibrated, d, [V_TEST], samples=4000, chunk_size=CHUNK, seed=1, progress=False)
+    r = risk(calibrated, d, [V_TEST], samples=4000, chunk_size=CHUNK, seed=1, progress=False, model=MODEL)
     assert r.samples == 4000 and 0.2 < p_exact < 0.8
     assert r.ci95_low[0] <= p_exact <= r.ci95_high[0]
     assert r.drivers["C_psi"] == pytest.approx(1.0, abs=0.05)  # the only input explains all variance
@@ -210,7 +210,7 @@ def test_wilson_coverage_over_seeds(calibrated, critical_damping):
     d = parse_uncertain([f"C_psi=uniform:{C_RANGE[0]}:{C_RANGE[1]}"], P)
     covered = 0
     for seed in range(40):
-        r = risk(MODEL, calibrated, d, [V_TEST], samples=150, chunk_size=CHUNK, seed=seed, progress=False)
+        r = risk(calibrated, d, [V_TEST], samples=150, chunk_size=CHUNK, seed=seed, progress=False, model=MODEL)
         covered += int(r.ci95_low[0] <= p_exact <= r.ci95_high[0])
     assert 34 <= covered <= 40
 
@@ -240,24 +240,24 @@ def test_resume_and_more_samples_reuse_chunks(calibrated, tmp_path):
     d = parse_uncertain(["C_psi=uniform:5:40", "M_s=uniform:600:1100"], P)
     kw = dict(chunk_size=CHUNK, progress=False, out_dir=tmp_path / "c", load_rule=True)
     speeds = np.linspace(5.0, 60.0, 12)
-    a = risk(MODEL, calibrated, d, speeds, samples=300, **kw)
-    b = risk(MODEL, calibrated, d, speeds, samples=300, **kw)
+    a = risk(calibrated, d, speeds, samples=300, **kw, model=MODEL)
+    b = risk(calibrated, d, speeds, samples=300, **kw, model=MODEL)
     assert (a.chunks_computed, b.chunks_computed, b.chunks_reused) == (3, 0, 3)
     assert np.array_equal(a.unstable_counts, b.unstable_counts) and a.drivers == b.drivers
-    c = risk(MODEL, calibrated, d, speeds, samples=384, **kw)  # the third chunk, used in full now
+    c = risk(calibrated, d, speeds, samples=384, **kw, model=MODEL)  # the third chunk, used in full now
     assert (c.chunks_computed, c.chunks_reused) == (0, 3)
-    fresh = risk(MODEL, calibrated, d, speeds, samples=384, chunk_size=CHUNK, progress=False, load_rule=True)
+    fresh = risk(calibrated, d, speeds, samples=384, chunk_size=CHUNK, progress=False, load_rule=True, model=MODEL)
     assert np.array_equal(c.unstable_counts, fresh.unstable_counts)
     with pytest.raises(ArgumentError, match="different settings: seed"):
-        risk(MODEL, calibrated, d, speeds, samples=100, seed=9, **kw)
+        risk(calibrated, d, speeds, samples=100, seed=9, **kw, model=MODEL)
 
 
 def test_target_ci_keeps_drawing(calibrated):
     d = parse_uncertain(["C_psi=uniform:5:40"], P)
-    r = risk(MODEL, calibrated, d, [V_TEST], samples=100, chunk_size=CHUNK, target_ci=0.05, progress=False)
+    r = risk(calibrated, d, [V_TEST], samples=100, chunk_size=CHUNK, target_ci=0.05, progress=False, model=MODEL)
     assert r.stopped_by == "target_ci" and r.widest_ci <= 0.05 and r.samples > 100
     assert r.samples % CHUNK == 0
-    fewer = risk(MODEL, calibrated, d, [V_TEST], samples=r.samples - CHUNK, chunk_size=CHUNK, progress=False)
+    fewer = risk(calibrated, d, [V_TEST], samples=r.samples - CHUNK, chunk_size=CHUNK, progress=False, model=MODEL)
     assert fewer.widest_ci > 0.05  # one chunk fewer does not reach it
 
 
@@ -319,8 +319,9 @@ def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
     from shimmy_jax.design._risk_tune import tune_damper_risk
 
     d = parse_uncertain(["C_psi=uniform:13.77:16.84", "K_psi=lognormal:32597:0.05", "M_s=uniform:675:825"], P)
-    r = tune_damper_risk(MODEL, calibrated, d, 1.0, 80.0, max_risk=1e-3, samples=4000, load_rule=True,
-                         criterion="upper")
+    r = tune_damper_risk(
+        calibrated, d, 1.0, 80.0, max_risk=1e-3, samples=4000, load_rule=True, criterion="upper", model=MODEL,
+    )
     assert r.converged and r.verified and r.ci95[1] <= 1e-3
     counts = dict(r.evaluations)
     below = [c for c, p in counts.items() if c < r.C_psi]
@@ -329,8 +330,10 @@ def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
     # Independent of the tuning's own bookkeeping: the risk run at the tuned nominal (C_psi draws scaled).
     scale = r.C_psi / d[0].median
     lo, hi = 13.77 * scale, 16.84 * scale
-    check = risk(MODEL, calibrated.replace(C_psi=r.C_psi), [Uncertain("C_psi", "uniform", (lo, hi))] + d[1:],
-                 np.linspace(1.0, 80.0, 100), samples=4000, load_rule=True, progress=False)
+    check = risk(
+        calibrated.replace(C_psi=r.C_psi), [Uncertain("C_psi", "uniform", (lo, hi))] + d[1:],
+        np.linspace(1.0, 80.0, 100), samples=4000, load_rule=True, progress=False, model=MODEL,
+    )
     assert check.p_any <= 1e-3
 
 
@@ -343,8 +346,10 @@ def test_amplitude_measure_matches_a_direct_sweep(calibrated):
     d = parse_uncertain(["C_psi=uniform:5:40"], P)
     speeds = np.array([10.0, 25.0, 60.0])
     opts = dict(t_final=1.0, window=0.3)
-    r = risk(MODEL, calibrated, d, speeds, samples=16, chunk_size=16, measure="amplitude", limit=0.01,
-             sweep_options=opts, progress=False)
+    r = risk(
+        calibrated, d, speeds, samples=16, chunk_size=16, measure="amplitude", limit=0.01, sweep_options=opts,
+        progress=False, model=MODEL,
+    )
     batch = draw_params(calibrated, d, draw_uniforms(0, 0, 16, 1))
     amp = sj.sweep(batch, speeds, model=MODEL, progress=False, **opts).amplitude_rad[:, 0, :]
     assert np.array_equal(r.unstable_counts, np.sum(amp > 0.01, axis=1))
@@ -367,8 +372,8 @@ def test_sample_counts_refused_with_their_range(calibrated):
     cap of `target_ci`'s draws) does not limit a run without a target."""
     d = sj.parse_uncertain(["C_psi=uniform:10:20"], sj.NLG5Params)
     with pytest.raises(ArgumentError, match=r"samples = 1000000001 .*<= 1000000000"):
-        risk(MODEL, calibrated, d, [V_TEST], samples=10**9 + 1, progress=False)
-    r = risk(MODEL, calibrated, d, [V_TEST], samples=40, max_samples=10, chunk_size=CHUNK, progress=False)
+        risk(calibrated, d, [V_TEST], samples=10**9 + 1, progress=False, model=MODEL)
+    r = risk(calibrated, d, [V_TEST], samples=40, max_samples=10, chunk_size=CHUNK, progress=False, model=MODEL)
     assert r.samples == 40
 
 
@@ -418,4 +423,4 @@ def test_bad_devices_refused(calibrated):
     d = parse_uncertain(["C_psi=uniform:5:40"], P)
     for bad in ([], ["cpu:0"]):
         with pytest.raises(ArgumentError, match="devices"):
-            risk(MODEL, calibrated, d, [20.0], samples=10, progress=False, devices=bad)
+            risk(calibrated, d, [20.0], samples=10, progress=False, devices=bad, model=MODEL)

@@ -256,8 +256,10 @@ def test_t7_gradient_through_equilibrium_and_solve_matches_finite_differences():
 
     def loss(F_z):
         p = sj.Thota7Params(**{**{k: getattr(base, k) for k in base.keys()}, "F_z": F_z})
-        out = sj.solve(model, p, 20.0, sj.FlatRunway(), model.initial_state(p, 20.0, 1e-3), ts,
-                       rtol=1e-10, atol=1e-13, max_steps=4096)
+        out = sj.solve(
+            p, 20.0, sj.FlatRunway(), model.initial_state(p, 20.0, 1e-3), ts, rtol=1e-10, atol=1e-13, max_steps=4096,
+            model=model,
+        )
         return jnp.mean(out.ys[:, 0] ** 2)
 
     value_and_grad = jax.jit(jax.value_and_grad(loss))

@@ -193,8 +193,8 @@ def test_stability_reports_inside_and_outside_the_gap(capsys):
 
     b = math.radians(0.5)
     params = NLG5Params.defaults().replace(psi_freeplay=b)
-    assert freeplay_linearisations(sj.NLG5(), NLG5Params.defaults(), 0.5, 80.0, n_grid=40) is None
-    fp = freeplay_linearisations(sj.NLG5(), params, 0.5, 80.0, n_grid=40)
+    assert freeplay_linearisations(NLG5Params.defaults(), 0.5, 80.0, n_grid=40, model=sj.NLG5()) is None
+    fp = freeplay_linearisations(params, 0.5, 80.0, n_grid=40, model=sj.NLG5())
     assert fp["stiffness_slope_inside"] == pytest.approx(1 - 1 / math.sqrt(1 + 1 / 400), rel=1e-12)
     assert fp["smoothing_rad"] == pytest.approx(b / 20) and "nonlinear analyses" in fp["note"]
     # Outside the gap: Table 1 is stable everywhere (model-spec); inside: a band from the lowest speed
@@ -314,7 +314,7 @@ def test_friction_folds_sit_where_the_threshold_disturbance_changes(standard_par
     exists between two folds; just inside a fold a large disturbance shimmies and a small one dies,
     just outside it every disturbance dies."""
     p = standard_params.replace(M_friction=3.0)
-    assert sj.critical_speeds(sj.NLG5(), p, 0.5, 90.0).report().unstable_intervals_mps == []
+    assert sj.critical_speeds(p, 0.5, 90.0, model=sj.NLG5()).report().unstable_intervals_mps == []
     br = sj.continue_cycles(p, 30.0, v_min=0.5, v_max=90.0, psi0=0.05, max_points=80)
     folds = br.fold_points()
     assert len(folds) == 2 and all(f["stable_side"] == "larger" for f in folds)
@@ -339,8 +339,10 @@ def test_amplitude_objective_tunes_the_quadratic_damper(standard_params):
 
     p = standard_params.replace(M_friction=1.0, C_psi2=1.0, psi_freeplay=0.002)
     settings = AmplitudeSettings(t_final=0.6, window=0.2, psi0=0.01, rtol=1e-7, atol=1e-9, measure="steady")
-    r = robust_minimise(sj.NLG5(), p, [30.0], [sj.FlatRunway()], {"C_psi2": (0.5, 500.0)}, settings=settings,
-                        iterations=3, learning_rate=0.5)
+    r = robust_minimise(
+        p, [30.0], [sj.FlatRunway()], {"C_psi2": (0.5, 500.0)}, settings=settings, iterations=3, learning_rate=0.5,
+        model=sj.NLG5(),
+    )
     objective = [e["objective"] for e in r.log]
     c2 = [e["C_psi2"] for e in r.log]
     assert not any(e["skipped"] for e in r.log)

@@ -139,8 +139,8 @@ def test_cli_sensitivity_json(tmp_path, capsys, standard):
     assert obj["d_amplitude"]["C_psi"] == pytest.approx(fd, rel=1e-3)
     # d V_c / d C_psi against a finite difference of the critical speeds themselves (h = 1e-3 N m s/rad)
     h = 1e-3
-    up = sj.critical_speeds(sj.NLG5(), standard.replace(C_psi=15 + h), 1.0, 80.0).report().critical_speeds_mps
-    dn = sj.critical_speeds(sj.NLG5(), standard.replace(C_psi=15 - h), 1.0, 80.0).report().critical_speeds_mps
+    up = sj.critical_speeds(standard.replace(C_psi=15 + h), 1.0, 80.0, model=sj.NLG5()).report().critical_speeds_mps
+    dn = sj.critical_speeds(standard.replace(C_psi=15 - h), 1.0, 80.0, model=sj.NLG5()).report().critical_speeds_mps
     for j in range(2):
         assert obj["d_critical_speeds"][j]["C_psi"] == pytest.approx((up[j] - dn[j]) / (2 * h), rel=1e-3)
 

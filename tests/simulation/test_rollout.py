@@ -172,7 +172,7 @@ def calibrated():
 
 
 def test_onset_is_delayed_into_the_band_and_the_delay_shrinks_with_deceleration(calibrated):
-    band = sj.critical_speeds(sj.NLG5(), calibrated, 0.5, 90.0).report().unstable_intervals_mps
+    band = sj.critical_speeds(calibrated, 0.5, 90.0, model=sj.NLG5()).report().unstable_intervals_mps
     assert len(band) == 1
     hi = band[0][1]
     r = sj.rollout(calibrated, sj.linear_speed(70.0, decel=[4.0, 8.0, 16.0], v_end=30.0), dt_save=2e-3,

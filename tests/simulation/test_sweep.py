@@ -59,8 +59,10 @@ def test_smooth_amplitude_gradient_matches_finite_differences(standard_params):
     def amp(k_psi):
         p = sj.NLG5Params(**{**{k: getattr(standard_params, k) for k in sj.NLG5Params.keys()}, "K_psi": k_psi})
         y0 = model.initial_state(p, 30.0, 1e-3)
-        out = sj.solve(model, p, 30.0, sj.FlatRunway(), y0, jnp.concatenate([jnp.zeros(1), ts]),
-                       rtol=1e-10, atol=1e-13, max_steps=20_000)
+        out = sj.solve(
+            p, 30.0, sj.FlatRunway(), y0, jnp.concatenate([jnp.zeros(1), ts]), rtol=1e-10, atol=1e-13,
+            max_steps=20_000, model=model,
+        )
         return sj.smooth_amplitude(out.ys[1:, 0])
 
     k = jnp.asarray(20000.0)
