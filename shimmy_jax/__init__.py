@@ -32,6 +32,7 @@ from .analysis._linearise import linearise as linearise
 from .analysis._linearise import modes as modes
 from .analysis._linearise import spectral_abscissa as spectral_abscissa
 from .analysis._linearise import straight_running as straight_running
+from .analysis._maps import RootLocus as RootLocus
 from .analysis._maps import StabilityMap as StabilityMap
 from .analysis._maps import hopf_curve as hopf_curve
 from .analysis._maps import root_locus as root_locus
@@ -87,10 +88,12 @@ from .simulation._metrics import smooth_amplitude as smooth_amplitude
 from .simulation._metrics import steady_amplitude as steady_amplitude
 from .simulation._rollout import rollout as rollout
 from .simulation._rollout_result import RolloutResult as RolloutResult
+from .simulation._settings import RunSettings as RunSettings
 from .simulation._simulate import SimulationResult as SimulationResult
 from .simulation._simulate import simulate as simulate
 from .simulation._solve import STATUS_NAMES as STATUS_NAMES
 from .simulation._solve import SolveOutput as SolveOutput
+from .simulation._solve import Status as Status
 from .simulation._solve import solve as solve
 from .simulation._speed import LinearSpeed as LinearSpeed
 from .simulation._speed import SpeedProfile as SpeedProfile

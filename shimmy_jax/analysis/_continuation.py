@@ -9,6 +9,7 @@ where dV/ds changes sign, period doublings where a multiplier crosses -1.
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import equinox as eqx
 import jax
@@ -26,7 +27,7 @@ from ._shooting import CYCLE_ATOL, CYCLE_RTOL, _make_cycle, _residual, cycle_gue
 __all__ = ["CycleBranch", "continue_cycles"]
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class CycleBranch:
     """A branch of cycles from continuation, in order along the branch.
 
@@ -90,7 +91,8 @@ class CycleBranch:
                 start = i
         return out
 
-    def to_json(self) -> dict:
+    def to_json_dict(self) -> dict:
+        """The branch as plain JSON values (the `cycles` command's `branches` entries)."""
         return {
             "speed_mps": [float(v) for v in self.values],
             "amplitude_rad": [float(a) for a in self.amplitude_rad],
@@ -102,6 +104,12 @@ class CycleBranch:
             "period_doublings": [int(i) for i in self.period_doublings],
             "end_reasons": list(self.end_reasons),
         }
+
+    def to_json(self) -> dict:
+        """Deprecated: `to_json_dict()` (the other results' `to_json` returns a string)."""
+        warnings.warn("CycleBranch.to_json() is deprecated and will be removed in the next release; "
+                      "call to_json_dict()", DeprecationWarning, stacklevel=2)
+        return self.to_json_dict()
 
 
 # ----- continuation ---------------------------------------------------------------------------------

@@ -22,6 +22,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import _interrupts
 from .._errors import ArgumentError
 from .._jit import compiled_for
+from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
@@ -103,7 +104,7 @@ def _critical_batch(model, params, grid, max_crossings, xtol, max_steps):
     return jax.vmap(one)(params)
 
 @dataclasses.dataclass(frozen=True)
-class CriticalSpeeds:
+class CriticalSpeeds(JsonResult):
     """Critical speeds of a batch of parameter sets (NumPy arrays, leading axes = batch shape).
 
     Attributes:
@@ -139,6 +140,12 @@ class CriticalSpeeds:
     equilibrium_ok: np.ndarray
     run_s: float = float("nan")
     compile_s: float = float("nan")
+
+    _JSON_SKIP = ("model",)
+
+    def to_json_dict(self) -> dict:
+        """Every field as plain JSON values (see `JsonResult`), the model by its name."""
+        return {"model": self.model.name, **super().to_json_dict()}
 
     @property
     def batch_shape(self) -> tuple[int, ...]:

@@ -32,11 +32,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..simulation._chunk_solve import _bucket
 from ..simulation._devices import map_devices
 from ._linearise import _FLAT, straight_running
 
 __all__ = ["chebyshev_nodes", "barycentric_matrix", "hessenberg", "charpoly_hessenberg", "charpoly",
-           "routh_hurwitz_stable", "unstable_grid", "map_devices"]
+           "routh_hurwitz_stable", "unstable_grid"]
 
 AFFINE_RTOL = 1e-9
 """Relative tolerance (of max |J|) of the check that J(V) is affine in V."""
@@ -167,10 +168,6 @@ def _direct_core(model, params, speeds):
     J, ok = jax.vmap(lambda p: jax.vmap(lambda v: _jacobian(model, p, v))(speeds))(params)
     stable = routh_hurwitz_stable(charpoly(J))
     return ~stable | ~ok, jnp.all(ok, axis=1)
-
-
-def _bucket(n: int, smallest: int) -> int:
-    return max(smallest, 1 << max(0, int(n) - 1).bit_length())
 
 
 def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.ndarray]:

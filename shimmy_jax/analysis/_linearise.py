@@ -31,6 +31,7 @@ import numpy as np
 import optimistix as optx
 from jaxtyping import Array, Bool, Complex, Float, Int
 
+from .._json import plain
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
@@ -155,6 +156,10 @@ class Modes(NamedTuple):
     frequency_hz: Float[Array, " n"]
     damping_ratio: Float[Array, " n"]
     equilibrium_ok: Bool[Array, ""]
+
+    def to_json_dict(self) -> dict:
+        """Every field as plain JSON values: arrays as lists, NaN as None, complex as [re, im]."""
+        return {k: plain(v) for k, v in zip(self._fields, self)}
 
 
 @model_keyword

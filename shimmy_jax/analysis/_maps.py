@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import equinox as eqx
 import jax
@@ -12,6 +13,7 @@ import numpy as np
 from .. import _interrupts
 from .._errors import ArgumentError
 from .._jit import compiled_for
+from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import G_STANDARD, Parameters, check_arg
@@ -27,7 +29,7 @@ SPEED = "speed"
 
 # ----- stability maps -------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
-class StabilityMap:
+class StabilityMap(JsonResult):
     """The largest real part of the eigenvalues over a grid of two quantities.
 
     Attributes:
@@ -217,8 +219,33 @@ def _locus_core(model, params, speeds):
     return m.eigenvalues, m.dominant
 
 
+@dataclasses.dataclass(frozen=True)
+class RootLocus(JsonResult):
+    """Every eigenvalue and its mode along a list of speeds (`root_locus`).
+
+    Attributes:
+        speeds: the speeds, m/s, shape (nV,).
+        eigenvalues: complex, 1/s, shape (nV, n), sorted least damped first at each speed.
+        dominant: index of each eigenvector's dominant coordinate, shape (nV, n).
+        mode_names: the name of each coordinate (`dominant` indexes it).
+    """
+
+    speeds: np.ndarray
+    eigenvalues: np.ndarray
+    dominant: np.ndarray
+    mode_names: tuple[str, ...]
+
+    def __getitem__(self, key: str):
+        """Deprecated: the dict access of earlier releases (`locus["speeds"]`); use the attributes."""
+        if key not in {f.name for f in dataclasses.fields(self)}:
+            raise KeyError(key)
+        warnings.warn(f'root_locus(...)["{key}"] is deprecated and will be removed in the next release; '
+                      f"use root_locus(...).{key}", DeprecationWarning, stacklevel=2)
+        return getattr(self, key)
+
+
 @model_keyword
-def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = None) -> dict[str, np.ndarray]:
+def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = None) -> RootLocus:
     """Every eigenvalue and its mode along a list of speeds (one batched call).
 
     Args:
@@ -227,8 +254,7 @@ def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = N
         speeds: speeds, m/s, 1-D, each > 0.
 
     Returns:
-        {"speeds": (nV,) m/s, "eigenvalues": (nV, n) complex 1/s, sorted least damped
-        first at each speed, "dominant": (nV, n) coordinate index, "mode_names": tuple}.
+        a `RootLocus` (speeds, eigenvalues least damped first, dominant coordinates, mode names).
     """
     model = default_model(model)
     params = _check_params(model, params)
@@ -238,6 +264,5 @@ def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = N
     if v.ndim != 1 or v.size < 1:
         raise ArgumentError("speeds", speeds, "a 1-D array of speeds > 0 (m/s)")
     w, dom = _locus_core(model, params, jnp.asarray(v))
-    return {"speeds": v, "eigenvalues": np.asarray(w), "dominant": np.asarray(dom),
-            "mode_names": mode_labels(model)}
+    return RootLocus(speeds=v, eigenvalues=np.asarray(w), dominant=np.asarray(dom), mode_names=mode_labels(model))
 

@@ -27,6 +27,7 @@ import optimistix as optx
 
 from .. import _interrupts
 from .._errors import ArgumentError
+from .._json import plain
 from ..models import NLG5, GearModel
 from ..models._params import Parameters, check_arg
 from ..models._runway import FlatRunway
@@ -70,6 +71,10 @@ class Cycle(NamedTuple):
     converged: bool
     iterations: int
     residual: float
+
+    def to_json_dict(self) -> dict:
+        """Every field as plain JSON values: arrays as lists, NaN as None, complex as [re, im]."""
+        return {k: plain(v) for k, v in zip(self._fields, self)}
 
 
 # ----- the flow and the shooting map -------------------------------------------------------------

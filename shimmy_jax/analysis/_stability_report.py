@@ -51,15 +51,18 @@ class StabilityReport:
         bands = ", ".join(f"{lo:.6g}-{hi:.6g} m/s" for lo, hi in self.unstable_intervals_mps)
         return f"{len(self.critical_speeds_mps)} critical speed(s) in {rng}; unstable in {bands or 'no band'}"
 
-    def to_json(self) -> str:
-        """The command line's JSON object (one line)."""
-        obj = {
+    def to_json_dict(self) -> dict:
+        """The command line's JSON object."""
+        return {
             "critical_speeds_mps": self.critical_speeds_mps,
             "unstable_intervals_mps": self.unstable_intervals_mps,
             "crossings": self.crossings,
             "max_real_part": self.max_real_part,
         }
-        return json.dumps(obj)
+
+    def to_json(self) -> str:
+        """`to_json_dict()` as one line of JSON."""
+        return json.dumps(self.to_json_dict())
 
     def table(self) -> str:
         """A readable table of the crossings and the unstable bands."""

@@ -68,7 +68,7 @@ def _cmd_cycles(args) -> int:
             notes.append(f"  fold at {fold['value']:.6g} m/s, amplitude {fold['amplitude_rad']:.4g} rad: the branch "
                          f"turns back (edge of a bistable band: a large enough disturbance shimmies, a small one "
                          f"dies){side}")
-    result = {"hopf_speeds_mps": [h[0] for h in hopf], "branches": [b.to_json() for b in branches]}
+    result = {"hopf_speeds_mps": [h[0] for h in hopf], "branches": [b.to_json_dict() for b in branches]}
     if out is not None:
         fig = plot_bifurcation(branches, hopf, v_min, v_max, report.unstable_intervals_mps,
                                title=f"{model.name}: limit cycles and straight running")

@@ -141,6 +141,11 @@ def _check_sizes(args, realisations: int, n_psi0: int = 1) -> None:
 def _cmd_sweep(args) -> int:
     import numpy as np
 
+    # Imported before any work (not where the figure is drawn): a plotting install that fails to import
+    # fails at once, not after a long sweep.
+    from ..plot._base import save_figure
+    from ..plot._sweep import plot_amplitude_vs_speed
+
     model, params = load_model_and_params(args)
     v_min, v_max = _speed_range(args, model)
     if args.realisations is not None and args.realisations < 1:
@@ -166,7 +171,8 @@ def _cmd_sweep(args) -> int:
 
     speeds = np.linspace(v_min, v_max, args.n_v)
     result = _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks)
-    data = _write_results(out, result, params, several, level)
+    data = _write_results(out, result, params, several, level, save_figure=save_figure,
+                          plot_amplitude_vs_speed=plot_amplitude_vs_speed)
     if args.json:
         sys.stdout.write(dumps_json(data) + "\n")
     else:
@@ -226,11 +232,11 @@ def _run_sweep(args, model, params, speeds, runway, realisations, t_final, windo
         raise
 
 
-def _write_results(out, result, params, several: bool, level) -> dict:
-    """Writes amplitudes.csv, sweep.json, amplitude_vs_speed.png and params.toml; returns the --json object."""
-    from ..plot._base import save_figure
-    from ..plot._sweep import plot_amplitude_vs_speed
+def _write_results(out, result, params, several: bool, level, *, save_figure, plot_amplitude_vs_speed) -> dict:
+    """Writes amplitudes.csv, sweep.json, amplitude_vs_speed.png and params.toml; returns the --json object.
 
+    `save_figure` and `plot_amplitude_vs_speed` are the plot functions `_cmd_sweep` imported before the sweep.
+    """
     _write_amplitudes(out / "amplitudes.csv", result, several)
     data = result.to_json_dict()
     if several:  # the smallest disturbance that ends above `level` (per speed and realisation)

@@ -199,10 +199,15 @@ class CalibrationResult:
         lines.append(self.message)
         return "\n".join(lines)
 
+    def to_json_dict(self) -> dict:
+        """The command line's JSON object (`calibration.json`)."""
+        return {"fitted": self.fitted, "start": self.start, "bounds": self.bounds, "at_bound": self.at_bound,
+                "targets": self.rows, "cost": self.cost, "converged": self.converged, "steps": self.steps,
+                "message": self.message}
+
     def to_json(self) -> str:
-        return json.dumps({"fitted": self.fitted, "start": self.start, "bounds": self.bounds,
-                           "at_bound": self.at_bound, "targets": self.rows, "cost": self.cost,
-                           "converged": self.converged, "steps": self.steps, "message": self.message})
+        """`to_json_dict()` as one line of JSON."""
+        return json.dumps(self.to_json_dict())
 
 
 def _rows(model, params, cases, v_min, v_max, with_amplitude):

@@ -92,10 +92,14 @@ class TuneResult:
     smooth_K_psi: float
     params: Parameters
 
-    def to_json(self) -> str:
+    def to_json_dict(self) -> dict:
         """The command line's JSON object."""
-        return json.dumps({"C_psi": self.C_psi, "K_psi": self.K_psi, "max_real_part": self.max_real_part,
-                           "iterations": self.iterations, "converged": self.converged})
+        return {"C_psi": self.C_psi, "K_psi": self.K_psi, "max_real_part": self.max_real_part,
+                "iterations": self.iterations, "converged": self.converged}
+
+    def to_json(self) -> str:
+        """`to_json_dict()` as one line of JSON."""
+        return json.dumps(self.to_json_dict())
 
     def summary(self) -> str:
         state = "converged" if self.converged else "NOT converged"
@@ -303,7 +307,7 @@ def _bracket(feasible, c_s, c_lo, c_hi):
                 break
         return lo, hi, r_hi, True
     lo = c_s
-    hi = c_s
+    hi, r_hi = c_s, r_s  # the smooth design itself when it already sits at the upper bound
     ok_hi = False
     while hi < c_hi:
         hi = min(c_hi, hi * 1.5)

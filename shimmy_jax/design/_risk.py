@@ -49,11 +49,12 @@ from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
+from ..simulation._sweep_args import _check_int
 from ._risk_chunks import _ChunkSource, _open_store, _run_chunks, _settings, _Tally
 from ._risk_measures import _worst_nominal_speed
 from ._risk_result import RiskResult
 from ._risk_samples import nominal
-from ._risk_stats import wilson_interval
+from ._risk_stats import check_bins, wilson_interval
 from ._uncertain import Uncertain
 
 __all__ = ["risk", "MEASURES"]
@@ -68,14 +69,6 @@ this project's 2-core machine (10^5 in 16 s, docs/performance.md); more is a mis
 
 
 # ----- argument checks ----------------------------------------------------------------------------
-def _check_int(name, value, lo, hi=None):
-    """`value` as an int; refused (named) unless it is an integer in [lo, hi] (no upper end when hi is None)."""
-    bad = isinstance(value, bool) or not isinstance(value, (int, np.integer))
-    if bad or value < lo or (hi is not None and value > hi):
-        raise ArgumentError(name, value, f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}"))
-    return int(value)
-
-
 def _check_sets(model, params, uncertain, load_rule):
     """(params, uncertain): the single nominal set and the distributions, checked together and with the load rule."""
     from ..analysis._arguments import _check_params
@@ -219,6 +212,7 @@ def risk(
     sweep_options = _check_measure(measure, limit, sweep_options)
     chunk_size = _check_int("chunk_size", DEFAULT_CHUNK[measure] if chunk_size is None else chunk_size, 1)
     max_samples = _check_target(target_ci, max_samples, samples)
+    bins = check_bins(bins)  # here, not first in `_Tally`: a bad value must touch no file of `out_dir`
     devices = _check_devices(devices, measure, sweep_options)
 
     nom = nominal(params, uncertain, load_rule=load_rule)

@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from .._errors import ArgumentError, Terminated
+from .._errors import Terminated
 from ..simulation import _store
 from ._risk_measures import _chunk_amplitude, _chunk_stability
 from ._risk_samples import draw_params
@@ -44,21 +44,10 @@ def _settings(model, params, uncertain, v, *, load_rule, seed, measure, limit, s
 
 def _open_store(out_dir, settings, overwrite):
     """(out_path, lock): the chunk store opened for `settings` and locked; (None, None) without `out_dir`."""
-    out_path = None if out_dir is None else Path(out_dir)
-    lock = None
-    if out_path is not None:
-        if out_path.exists() and not out_path.is_dir():
-            raise ArgumentError("out_dir", str(out_path), "a directory (this path is a file)")
-        out_path.mkdir(parents=True, exist_ok=True)
-        lock = _store._acquire_lock(out_path)
-        try:
-            if overwrite:
-                _store._clear_out_dir(out_path, _META)
-            _store._open_out_dir(out_path, settings, _META)
-        except BaseException:
-            lock.close()
-            raise
-    return out_path, lock
+    if out_dir is None:
+        return None, None
+    out_path = Path(out_dir)
+    return out_path, _store._open_store(out_path, settings, overwrite, _META)
 
 
 class _ChunkSource:

@@ -35,6 +35,13 @@ def wilson_interval(k, n, z: float = Z95) -> tuple[np.ndarray, np.ndarray]:
     return low, high
 
 
+def check_bins(bins) -> int:
+    """`bins` as an int; refused (named) unless it is an integer >= 2 (the bins per input of a Sobol estimate)."""
+    if int(bins) != bins or bins < 2:
+        raise ArgumentError("bins", bins, "an integer >= 2")
+    return int(bins)
+
+
 class SobolAccumulator:
     """Running sums for first-order Sobol indices from given data (inputs as uniforms u in (0, 1)).
 
@@ -44,9 +51,7 @@ class SobolAccumulator:
     """
 
     def __init__(self, k: int, bins: int = 32):
-        if int(bins) != bins or bins < 2:
-            raise ArgumentError("bins", bins, "an integer >= 2")
-        self.k, self.bins = int(k), int(bins)
+        self.k, self.bins = int(k), check_bins(bins)
         self.count = np.zeros((self.k, self.bins))
         self.s1 = np.zeros((self.k, self.bins))
         self.s2 = np.zeros((self.k, self.bins))

@@ -19,7 +19,8 @@ from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_value
-from ._risk import DEFAULT_CHUNK, MAX_SAMPLES, _check_int
+from ..simulation._sweep_args import _check_int
+from ._risk import DEFAULT_CHUNK, MAX_SAMPLES
 from ._risk_samples import draw_params
 from ._risk_stats import Z95, wilson_interval
 from ._uncertain import Uncertain, draw_uniforms

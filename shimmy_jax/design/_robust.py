@@ -14,6 +14,7 @@ import numpy as np
 import optax
 
 from .._errors import ArgumentError
+from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
@@ -23,7 +24,7 @@ __all__ = ["RobustResult", "robust_minimise"]
 
 
 @dataclasses.dataclass(frozen=True)
-class RobustResult:
+class RobustResult(JsonResult):
     """The outcome of `robust_minimise`.
 
     Attributes:
@@ -102,7 +103,7 @@ def robust_minimise(
     from ..simulation._gradients import AmplitudeSettings, _batch_values_and_grads, _stack_runways, amplitude_gradients
 
     settings = AmplitudeSettings(t_final=2.0, window=0.5, psi0=0.05, rtol=1e-7, atol=1e-9,
-                                 measure="steady") if settings is None else settings
+                                 measure="steady") if settings is None else AmplitudeSettings.of(settings)
     keys = tuple(bounds)
     for k in keys:
         params.check_key(k)

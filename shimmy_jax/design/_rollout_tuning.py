@@ -20,10 +20,12 @@ import numpy as np
 from .. import _interrupts
 from .._errors import ArgumentError
 from .._jit import compiled_for
+from .._json import JsonResult
 from ..models import NLG5, GearModel
 from ..models._params import Parameters, check_arg
-from ..simulation._rollout_checks import DEFAULT_ATOL, DEFAULT_RTOL, ONE_CHUNK, check_rollout_args
+from ..simulation._rollout_checks import ONE_CHUNK, check_rollout_args
 from ..simulation._rollout_core import _batched_profile, _lane_runways, peak_amplitude, rollout_core
+from ..simulation._settings import RunSettings
 from ..simulation._simulate import DEFAULT_PSI0
 from ..simulation._solve import STATUS_NAMES
 from ..simulation._speed import SpeedProfile
@@ -67,7 +69,7 @@ def _peak_and_jacobian(model, params, keys, theta, profile, runways, y0s, ts, rt
 
 
 @dataclasses.dataclass(frozen=True)
-class PeakGradient:
+class PeakGradient(JsonResult):
     """The peak rollout amplitude of each (profile, realisation) lane and its gradient.
 
     Attributes:
@@ -89,8 +91,9 @@ class PeakGradient:
 
 def peak_gradient(params: Parameters | None = None, profile: SpeedProfile | None = None, *, wrt=("C_psi",),
                   model: GearModel | None = None, runway=None, realisations: int | None = None, seed: int = 0,
-                  t_final: float | None = None, dt_save: float | None = None, psi0: float = DEFAULT_PSI0,
-                  rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int | None = None) -> PeakGradient:
+                  t_final: float | None = None, dt_save: float | None = None, psi0: float | None = None,
+                  rtol: float | None = None, atol: float | None = None, max_steps: int | None = None,
+                  settings: RunSettings | None = None) -> PeakGradient:
     """The peak |psi| of a rollout and its gradient with respect to any parameters (forward-mode sensitivities).
 
     The peak is `peak_amplitude` of the saved history: the largest sample refined by the vertex of the parabola
@@ -103,7 +106,7 @@ def peak_gradient(params: Parameters | None = None, profile: SpeedProfile | None
     """
     a = check_rollout_args(params, profile, model=model, runway=runway, realisations=realisations, seed=seed,
                            t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol, max_steps=max_steps,
-                           keep="none", chunk_size=ONE_CHUNK)
+                           keep="none", chunk_size=ONE_CHUNK, settings=settings)
     model, params, profile, runway = a["model"], a["params"], a["profile"], a["runway"]
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set")
@@ -178,7 +181,8 @@ def tune_damper_rollout(params: Parameters | None = None, profile: SpeedProfile 
         c_bounds: (lower, upper) bounds of C_psi, N m s/rad.
         rtol_c: relative width of the final bracket.
         max_evaluations: rollout evaluations at most.
-        **rollout_kw: runway, realisations, seed, t_final, dt_save, psi0, rtol, atol, max_steps (as `rollout`).
+        **rollout_kw: runway, realisations, seed, t_final, dt_save, psi0, rtol, atol, max_steps, settings
+            (as `rollout`).
 
     Returns:
         `RolloutTuneResult`; `converged` is False when even the upper bound exceeds `amplitude`.
@@ -191,7 +195,10 @@ def tune_damper_rollout(params: Parameters | None = None, profile: SpeedProfile 
     if "C_psi" not in params.keys():
         raise ArgumentError("model", model.name, "a model with a parameter C_psi")
     amplitude = float(check_arg("amplitude", amplitude, "positive", "rad"))
-    psi0 = abs(float(rollout_kw.get("psi0", DEFAULT_PSI0)))
+    psi0 = rollout_kw.get("psi0")
+    if psi0 is None:  # from the settings, else the rollout's default
+        psi0 = getattr(rollout_kw.get("settings"), "psi0", None)
+    psi0 = abs(float(DEFAULT_PSI0 if psi0 is None else psi0))
     if amplitude <= psi0:
         raise ArgumentError("amplitude", amplitude, f"an amplitude > |psi0| = {psi0:g} rad (the run starts there)")
     c_lo, c_hi = (float(check_arg("c_bounds", c, "positive", "N m s/rad")) for c in c_bounds)

@@ -30,7 +30,7 @@ def _mode_colors(names):
     return {n: f"C{i % 10}" for i, n in enumerate(dict.fromkeys(names))}
 
 
-def plot_root_locus(locus: dict, report=None, title: str | None = None):
+def plot_root_locus(locus, report=None, title: str | None = None):
     """Real part and frequency of every mode against speed.
 
     Args:
@@ -41,10 +41,10 @@ def plot_root_locus(locus: dict, report=None, title: str | None = None):
     Returns:
         The matplotlib figure (two panels sharing the speed axis).
     """
-    v = locus["speeds"]
-    w = locus["eigenvalues"]
-    dom = locus["dominant"]
-    names = locus["mode_names"]
+    v = locus.speeds
+    w = locus.eigenvalues
+    dom = locus.dominant
+    names = locus.mode_names
     colors = _mode_colors(names)
     fig, (ax_re, ax_f) = plt.subplots(2, 1, figsize=(9, 7.5), sharex=True, constrained_layout=True)
     # One member per conjugate pair (Im >= 0) so every mode appears once.

@@ -17,7 +17,7 @@ import numpy as np
 from ..models import GearModel
 from . import _lanes
 from ._metrics import smooth_amplitude, steady_amplitude
-from ._solve import _status_code
+from ._solve import Status, _status_code, diffrax_status
 
 # ----- the jitted chunk solves ----------------------------------------------------------------------
 # Dopri5's stages run in an inner loop; scan_kind="lax" (a plain lax.scan instead of the default
@@ -117,17 +117,15 @@ def _chunk_lockstep(model, params, params_axis, V, runway, runway_axis, build, t
     x = sol.ys[0].T  # (lanes, n_save)
     y_end, clock = (leaf[-1] for leaf in sol.ys[1])
     y_end = y_end.T
-    R = diffrax.RESULTS
-    code = jnp.where(sol.result == R.successful, 0, 5)
-    code = jnp.where(sol.result == R.max_steps_reached, 1, code)
-    code = jnp.where(sol.result == R.dt_min_reached, 2, code)
+    code = diffrax_status(sol.result)
     finite = jnp.all(jnp.isfinite(y_end), axis=-1)
     stopped = jax.vmap(model.out_of_bounds)(y_end)
-    status = jnp.where(stopped, 3, code)
-    status = jnp.where(~finite, 4, status)
+    status = jnp.where(stopped, Status.DIVERGED, code)
+    status = jnp.where(~finite, Status.NONFINITE, status)
     # A frozen lane's samples after it stopped are not a trajectory: mark them missing.
     x = jnp.where(ts[None, :] <= clock[:, None], x, jnp.nan)
-    status = jnp.where((status == 0) & ~jnp.all(jnp.isfinite(x), axis=-1), 4, status).astype(jnp.int32)
+    status = jnp.where((status == Status.OK) & ~jnp.all(jnp.isfinite(x), axis=-1), Status.NONFINITE, status)
+    status = status.astype(jnp.int32)
     n = V.shape[0]
     steps = jnp.broadcast_to(sol.stats["num_steps"], (n,))
     rejected = jnp.broadcast_to(sol.stats["num_rejected_steps"], (n,))

@@ -38,6 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ._metrics import parabolic_peak
+from ._solve import Status
 
 __all__ = ["Carry", "init", "segment", "pending", "finish", "t1_floor", "TABLEAU", "STATUS_RUNNING"]
 
@@ -106,7 +107,7 @@ def init(field, out_of_bounds, y0, t1) -> Carry:
     t0 = jnp.zeros(lanes, y0.dtype)
     f0 = field(t0, y0)
     zeros, izeros = jnp.zeros(lanes, y0.dtype), jnp.zeros(lanes, jnp.int32)
-    status = jnp.where(out_of_bounds(y0), 3, STATUS_RUNNING).astype(jnp.int32)
+    status = jnp.where(out_of_bounds(y0), Status.DIVERGED, STATUS_RUNNING).astype(jnp.int32)
     return Carry(tprev=t0, tnext=jnp.minimum(t0 + DT0, t1), y=y0, f=f0, seg_t0=zeros,
                  seg_t1=jnp.full(lanes, -jnp.inf, y0.dtype), coeffs=jnp.zeros((5, lanes), y0.dtype), sample=izeros,
                  prev=zeros,
@@ -119,7 +120,7 @@ def pending(c: Carry, ts, n):
 
     `ts` holds the `n` sample times, padded at its end with anything (`n` may be traced).
     """
-    useful = (c.status == STATUS_RUNNING) | (c.status == 0)
+    useful = (c.status == STATUS_RUNNING) | (c.status == Status.OK)
     return useful & (c.sample < n) & (ts[jnp.minimum(c.sample, n - 1)] <= c.seg_t1)
 
 
@@ -217,9 +218,9 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq,
         steps = c.steps + running.astype(jnp.int32)
         y = jnp.where(accepted, y1, y0)
         status = c.status
-        status = jnp.where(accepted & out_of_bounds(y1), 3, status)
-        status = jnp.where((status == STATUS_RUNNING) & (tprev >= t1), 0, status)
-        status = jnp.where(running & (status == STATUS_RUNNING) & (steps >= max_steps), 1, status)
+        status = jnp.where(accepted & out_of_bounds(y1), Status.DIVERGED, status)
+        status = jnp.where((status == STATUS_RUNNING) & (tprev >= t1), Status.OK, status)
+        status = jnp.where(running & (status == STATUS_RUNNING) & (steps >= max_steps), Status.MAX_STEPS, status)
         c = c._replace(
             tprev=jnp.where(running, tprev, c.tprev),
             tnext=jnp.where(running, tnext, c.tnext),
@@ -244,8 +245,9 @@ def finish(c: Carry, n_samples) -> dict:
     smooth = jnp.sqrt(2.0 * c.sum_sq / (n_samples - 1))
     status = c.status
     complete = c.sample >= n_samples
-    status = jnp.where((status == 0) & ~(complete & jnp.isfinite(steady) & jnp.isfinite(smooth)), 4, status)
-    failed = status != 0
+    ok = complete & jnp.isfinite(steady) & jnp.isfinite(smooth)
+    status = jnp.where((status == Status.OK) & ~ok, Status.NONFINITE, status)
+    failed = status != Status.OK
     return dict(amplitude=jnp.where(failed, jnp.nan, steady), smooth_amplitude=jnp.where(failed, jnp.nan, smooth),
                 status=status.astype(jnp.int32), t_end=c.tprev, num_steps=c.steps, num_rejected=c.rejected)
 

@@ -39,10 +39,12 @@ import numpy as np
 from .. import _interrupts
 from .._errors import ArgumentError
 from .._jit import compiled_for
+from .._json import JsonResult
 from ..models import NLG5, GearModel
 from ..models._params import Parameters, check_arg
 from ..models._runway import FlatRunway, Runway
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
+from ._settings import RunSettings
 from ._solve import check_tolerances, default_max_steps, solve
 
 __all__ = [
@@ -62,8 +64,11 @@ STIFFNESS_DAMPING = ("K_psi", "C_psi", "K_s", "C_s", "K_delta", "C_delta", "K_t"
 
 
 @dataclasses.dataclass(frozen=True)
-class AmplitudeSettings:
-    """How one amplitude is measured (all static: a change recompiles).
+class AmplitudeSettings(RunSettings):
+    """`RunSettings` of one amplitude measurement, with its defaults filled in (static: a change recompiles).
+
+    `amplitude` and `amplitude_gradients` take any `RunSettings`; its None fields get the defaults
+    below (tighter tolerances than a sweep's: gradients need them).
 
     Attributes:
         t_final: length of the run, s.
@@ -78,11 +83,21 @@ class AmplitudeSettings:
     t_final: float = 3.0
     window: float = 1.0
     dt_sample: float = 5e-4
-    measure: str = "smooth"
     psi0: float = 1e-3
     rtol: float = 1e-8
     atol: float = 1e-10
     max_steps: int | None = None
+    measure: str = "smooth"
+
+    @classmethod
+    def of(cls, settings: RunSettings | None) -> AmplitudeSettings:
+        """`settings` as `AmplitudeSettings`: its None fields (or all, for None) with the defaults above."""
+        if isinstance(settings, cls):
+            return settings
+        if settings is not None and not isinstance(settings, RunSettings):
+            raise ArgumentError("settings", type(settings).__name__, "a RunSettings or AmplitudeSettings (or None)")
+        given = {} if settings is None else {k: v for k, v in dataclasses.asdict(settings).items() if v is not None}
+        return cls(**given)
 
     def __post_init__(self):
         if self.measure not in MEASURES:
@@ -154,7 +169,7 @@ def _check_single(model, params):
 
 
 def amplitude(params: Parameters | None = None, V: float = 30.0, *, model: GearModel | None = None,
-              runway: Runway | None = None, settings: AmplitudeSettings | None = None,
+              runway: Runway | None = None, settings: RunSettings | None = None,
               adjoint: diffrax.AbstractAdjoint | None = None):
     """The shimmy amplitude of one run as a differentiable JAX function of `params` and `V`.
 
@@ -167,7 +182,8 @@ def amplitude(params: Parameters | None = None, V: float = 30.0, *, model: GearM
         V: forward speed, m/s.
         model: gear model (default `NLG5()`).
         runway: runway profile (default flat).
-        settings: run length, window, measure and tolerances (default `AmplitudeSettings()`).
+        settings: run length, window, measure and tolerances: `AmplitudeSettings`, or any `RunSettings`
+            (its None fields take `AmplitudeSettings`' defaults; default `AmplitudeSettings()`).
         adjoint: diffrax adjoint.
 
     Returns:
@@ -176,12 +192,12 @@ def amplitude(params: Parameters | None = None, V: float = 30.0, *, model: GearM
     model = NLG5() if model is None else model
     params = model.Params.defaults() if params is None else params
     runway = FlatRunway() if runway is None else runway
-    settings = AmplitudeSettings() if settings is None else settings
+    settings = AmplitudeSettings.of(settings)
     return _amplitude_jit(model, params, jnp.asarray(V, jnp.float64), runway, settings, adjoint)[0]
 
 
 @dataclasses.dataclass(frozen=True)
-class AmplitudeGradients:
+class AmplitudeGradients(JsonResult):
     """Amplitudes and their gradients over a batch of speeds and runway realisations.
 
     Attributes:
@@ -260,7 +276,7 @@ def _batch_values_and_grads(model, params, keys, theta, speeds, runways, setting
 
 def amplitude_gradients(params: Parameters | None = None, speeds=(30.0,), *, model: GearModel | None = None,
                         runways: Sequence[Runway] | None = None, wrt: Sequence[str] | None = None,
-                        settings: AmplitudeSettings | None = None, mode: str = "forward") -> AmplitudeGradients:
+                        settings: RunSettings | None = None, mode: str = "forward") -> AmplitudeGradients:
     """Amplitudes and their gradients for every speed and runway realisation (one batched call).
 
     Args:
@@ -270,7 +286,8 @@ def amplitude_gradients(params: Parameters | None = None, speeds=(30.0,), *, mod
         runways: runway profiles of one type (e.g. `RoughRunway().realise(key)` for several
             keys, or `TabulatedRunway` rows); default one flat runway.
         wrt: parameter keys to differentiate with respect to (default: all).
-        settings: `AmplitudeSettings` (default: 3 s runs, smooth amplitude over the last 1 s).
+        settings: `AmplitudeSettings` or any `RunSettings` (default: 3 s runs, smooth amplitude over the
+            last 1 s; None fields take `AmplitudeSettings`' defaults).
         mode: "forward" (`jax.jacfwd` + `diffrax.ForwardMode`) or "reverse"
             (`jax.grad` + `diffrax.RecursiveCheckpointAdjoint`).
 
@@ -291,7 +308,7 @@ def amplitude_gradients(params: Parameters | None = None, speeds=(30.0,), *, mod
     runways = [FlatRunway()] if runways is None else list(runways)
     if not runways:
         raise ArgumentError("runways", runways, "one or more runway profiles")
-    settings = AmplitudeSettings() if settings is None else settings
+    settings = AmplitudeSettings.of(settings)
     theta = jnp.asarray([getattr(params, k) for k in keys], jnp.float64)
     args = (model, params, keys, theta, jnp.asarray(v), _stack_runways(runways), settings, mode)
     compiled, compile_s = compiled_for(_batch_values_and_grads, *args)

@@ -26,13 +26,14 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .. import _interrupts
 from . import _fused
+from ._solve import Status
 
 __all__ = ["FusedPlan", "run_fused", "put", "fetch"]
 
 SEGMENT_S = 0.2
 """Target wall time of one segment, s: an interrupt is handled within about this long."""
 FIELDS = ("amplitude", "smooth_amplitude", "status", "t_end", "num_steps", "num_rejected")
-_IDLE = 5  # status given to the lanes of a device without a block: done at once, never sampled
+_IDLE = Status.SOLVER_ERROR  # status given to the lanes of a device without a block: done at once, never sampled
 
 
 def put(x, sharding) -> jax.Array:

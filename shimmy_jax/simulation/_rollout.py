@@ -1,17 +1,12 @@
 """Runs at changing speed: landing rollouts and take-off runs (`rollout`).
 
-The models take a constant speed V in their arguments and read the runway at V t. A run at
-speed V(t) passes them, at each time t, the speed V(t) and a runway adapter (`AtDistance`)
-that returns the wrapped runway's profile at the distance run x(t) whatever position the model
-asks for. So the model sees q = q(x(t)) and, since it forms dq/dt = V dq/dx with V = V(t),
-dq/dt = V(t) q'(x(t)), as the spec's "Changing speed" section requires; every other V in the
-equations (gyroscopic coefficient, tire lag) is V(t) too. With a constant profile the adapter
-returns exactly the value the model would have read (x = V0 t), so the vector field is unchanged.
-
-`rollout` checks its arguments eagerly, then solves the (profile, realisation, parameter set)
-lanes in chunks, each one `jax.vmap` of a Diffrax Dopri5 solve with a PID step-size controller (the
-solver of `simulate`), measures per lane the peak |psi| and the onset and decay of shimmy, and keeps
-only the histories asked for; finished chunks can be kept on disk (the chunk store of `sweep`).
+`rollout` checks its arguments eagerly (`_rollout_checks`), then solves the (profile, realisation,
+parameter set) lanes in chunks (`_rollout_chunks`), each one `jax.vmap` of a Diffrax Dopri5 solve with a
+PID step-size controller (the solver of `simulate`; the run at changing speed and its runway adapter
+`AtDistance` are in `_rollout_core`), measures per lane the peak |psi| and the onset and decay of
+shimmy (`_rollout_measures`), and keeps only the histories asked for; finished chunks can be kept on
+disk (the chunk store of `sweep`). The settings that name a call's chunks (`_run_settings`) are made
+here too.
 """
 
 from __future__ import annotations
@@ -29,12 +24,12 @@ from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._params import Parameters
 from . import _store
-from ._rollout_checks import DEFAULT_ATOL, DEFAULT_RTOL, DEFAULT_THRESHOLD, check_rollout_args
+from ._rollout_checks import DEFAULT_THRESHOLD, check_rollout_args
 from ._rollout_chunks import _CHUNK_FIELDS, FORMAT_VERSION, _chunk_solver, _padded, _RolloutStore, _tree_sha
 from ._rollout_core import _batched_profile, _lane_params, _lane_runways, _prepare
 from ._rollout_measures import _shimmy_measures
 from ._rollout_result import RolloutResult
-from ._simulate import DEFAULT_PSI0
+from ._settings import RunSettings
 from ._speed import LinearSpeed, SpeedProfile
 
 __all__ = ["RolloutResult", "rollout", "DEFAULT_THRESHOLD", "check_rollout_args"]
@@ -42,8 +37,9 @@ __all__ = ["RolloutResult", "rollout", "DEFAULT_THRESHOLD", "check_rollout_args"
 
 def rollout(params: Parameters | None = None, profile: SpeedProfile | None = None, *, model: GearModel | None = None,
             runway=None, realisations: int | None = None, seed: int = 0, t_final: float | None = None,
-            dt_save: float | None = None, psi0: float = DEFAULT_PSI0, threshold: float = DEFAULT_THRESHOLD,
-            rtol: float = DEFAULT_RTOL, atol: float = DEFAULT_ATOL, max_steps: int | None = None, keep="all",
+            dt_save: float | None = None, psi0: float | None = None, threshold: float = DEFAULT_THRESHOLD,
+            rtol: float | None = None, atol: float | None = None, max_steps: int | None = None,
+            settings: RunSettings | None = None, keep="all",
             chunk_size: int | None = None, out_dir: str | Path | None = None, overwrite: bool = False,
             progress: bool = False, devices=None) -> RolloutResult:
     """Runs the gear along a speed profile: a landing rollout, a take-off run or a tabulated V(t).
@@ -73,10 +69,12 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
         t_final: length of the run, s (default: the latest time at which a profile reaches its end speed;
             required for a constant speed). Profiles that reach their end speed earlier keep it.
         dt_save: spacing of the saved history, s (default 1 ms).
-        psi0: initial displacement of psi, rad.
+        psi0: initial displacement of psi, rad (default 1e-3).
         threshold: shimmy threshold on |psi - psi_eq|, rad (default 0.01).
         rtol, atol: tolerances of the PID controller (default 1e-6, 1e-9).
         max_steps: step limit per run (default: about 20000 per simulated second at rtol 1e-8).
+        settings: a `RunSettings` for `t_final`, `dt_save`, `psi0`, `rtol`, `atol` and `max_steps` (a
+            keyword given here wins over it, a None field takes the default above).
         keep: the runs whose full histories are returned: "all" (default), "first" (run (p, 0, 0) of each
             profile), "none", or a list of (profile, realisation, parameter set) index triples.
         chunk_size: runs solved together (default: up to 256, fewer where a chunk's histories would pass
@@ -98,7 +96,7 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
     """
     a = check_rollout_args(params, profile, model=model, runway=runway, realisations=realisations, seed=seed,
                            t_final=t_final, dt_save=dt_save, psi0=psi0, threshold=threshold, rtol=rtol,
-                           atol=atol, max_steps=max_steps, keep=keep, chunk_size=chunk_size)
+                           atol=atol, max_steps=max_steps, keep=keep, chunk_size=chunk_size, settings=settings)
     model, params, profile, runway = a["model"], a["params"], a["profile"], a["runway"]
     ts, shape, kept, chunk = a["ts"], a["shape"], a["kept"], a["chunk_size"]
     devices = None if devices is None else list(devices)

@@ -18,6 +18,7 @@ from ..models._params import check_arg
 from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
 from ._memory import memory_limit_bytes
 from ._rollout_core import _batched_profile
+from ._settings import resolve_settings
 from ._simulate import DEFAULT_PSI0, MAX_STEPS_ESTIMATE
 from ._solve import check_tolerances, default_max_steps
 from ._speed import LinearSpeed, SpeedProfile, TabulatedSpeed, linear_speed
@@ -106,10 +107,18 @@ def _checked_chunk_size(model: GearModel, chunk_size, n_lanes: int, n_save: int,
     return chunk_size
 
 
+ROLLOUT_DEFAULTS = {"t_final": None, "dt_save": None, "psi0": DEFAULT_PSI0, "rtol": DEFAULT_RTOL,
+                    "atol": DEFAULT_ATOL, "max_steps": None}
+"""The defaults of a rollout's run settings (None: from the profile, 1 ms, and the step estimate)."""
+
+
 def check_rollout_args(params=None, profile=None, *, model=None, runway=None, realisations=None, seed=0,
-                       t_final=None, dt_save=None, psi0=DEFAULT_PSI0, threshold=DEFAULT_THRESHOLD,
-                       rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL, max_steps=None, keep="all", chunk_size=None) -> dict:
+                       t_final=None, dt_save=None, psi0=None, threshold=DEFAULT_THRESHOLD, rtol=None, atol=None,
+                       max_steps=None, keep="all", chunk_size=None, settings=None) -> dict:
     """Every eager check of `rollout` (same arguments), without solving; returns the checked values."""
+    t_final, dt_save, psi0, rtol, atol, max_steps = resolve_settings(
+        settings, ROLLOUT_DEFAULTS, t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol,
+        max_steps=max_steps)
     model = NLG5() if model is None else model
     params = model.Params.defaults() if params is None else params
     if not isinstance(params, model.Params):

@@ -19,7 +19,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from .. import _interrupts
-from .._errors import ArgumentError, Terminated
+from .._errors import Terminated
 from .._jit import compiled_for
 from . import _store
 from ._devices import map_devices
@@ -84,20 +84,7 @@ class _RolloutStore:
         self.path = None if out_dir is None else Path(out_dir)
         self.meta = meta
         self.computed = self.reused = 0
-        self.lock = None
-        if self.path is None:
-            return
-        if self.path.exists() and not self.path.is_dir():
-            raise ArgumentError("out_dir", str(self.path), "a directory (this path is a file)")
-        self.path.mkdir(parents=True, exist_ok=True)
-        self.lock = _store._acquire_lock(self.path)
-        try:
-            if overwrite:
-                _store._clear_out_dir(self.path, _META)
-            _store._open_out_dir(self.path, meta, _META)
-        except BaseException:
-            self.lock.close()
-            raise
+        self.lock = None if self.path is None else _store._open_store(self.path, meta, overwrite, _META)
 
     def run(self, solve, n_lanes: int, chunk: int, kept: list[int], history_shape: tuple, progress: bool) -> list:
         """Every chunk's fields, in order; on SIGINT or SIGTERM the finished chunks stay saved."""

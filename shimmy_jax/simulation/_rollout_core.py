@@ -3,9 +3,14 @@
 The models take a constant speed V in their arguments and read the runway at V t. A run at
 speed V(t) passes them, at each time t, the speed V(t) and a runway adapter (`AtDistance`)
 that returns the wrapped runway's profile at the distance run x(t) whatever position the model
-asks for. `rollout_core` is one such run (jittable and differentiable); `_lanes_solve` is a
-chunk of them in one `jax.vmap`; the helpers below lay the inputs out with the leading axes
-(profile P, realisation R, parameter set S) that the lanes index.
+asks for. So the model sees q = q(x(t)) and, since it forms dq/dt = V dq/dx with V = V(t),
+dq/dt = V(t) q'(x(t)), as the spec's "Changing speed" section requires; every other V in the
+equations (gyroscopic coefficient, tire lag) is V(t) too. With a constant profile the adapter
+returns exactly the value the model would have read (x = V0 t), so the vector field is unchanged.
+
+`rollout_core` is one such run (jittable and differentiable); `_lanes_solve` is a chunk of them in
+one `jax.vmap`; the helpers below lay the inputs out with the leading axes (profile P, realisation
+R, parameter set S) that the lanes index.
 """
 
 from __future__ import annotations

@@ -10,13 +10,14 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ArgumentError
+from .._json import JsonResult
 from ._solve import STATUS_MESSAGES, STATUS_NAMES
 
 __all__ = ["RolloutResult", "status_messages"]
 
 
 @dataclasses.dataclass(frozen=True)
-class RolloutResult:
+class RolloutResult(JsonResult):
     """The outcome of `rollout`: one run per (profile, realisation, parameter set), as NumPy arrays.
 
     Axes: P profiles (decelerations), R runway realisations, S parameter sets.

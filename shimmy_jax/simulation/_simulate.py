@@ -23,10 +23,12 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ArgumentError, SolverFailure
+from .._json import JsonResult
 from ..models import NLG5, GearModel
 from ..models._params import Parameters, check_arg
 from ..models._runway import FlatRunway, Runway
 from ._segmented import _solve_segmented
+from ._settings import RunSettings, resolve_settings
 from ._solve import DEFAULT_ATOL, DEFAULT_RTOL, STATUS_MESSAGES, STATUS_NAMES, check_tolerances, default_max_steps
 
 __all__ = [
@@ -53,7 +55,7 @@ MAX_SAVE_BYTES = 4 * 2**30
 
 
 @dataclasses.dataclass(frozen=True)
-class SimulationResult:
+class SimulationResult(JsonResult):
     """The outcome of one run, as NumPy arrays.
 
     Attributes:
@@ -196,9 +198,14 @@ def _check_step_estimate(max_steps: int, t_final: float) -> None:
                             "(about 20000 steps per simulated second)")
 
 
-def check_simulate_args(params=None, V=100 / 3.6, *, model=None, runway=None, t_final=5.0, dt_save=None,
-                        n_save=None, ts=None, psi0=DEFAULT_PSI0, y0=None, rtol=DEFAULT_RTOL, atol=DEFAULT_ATOL,
-                        max_steps=None):
+SIMULATE_DEFAULTS = {"t_final": 5.0, "dt_save": None, "psi0": DEFAULT_PSI0, "rtol": DEFAULT_RTOL,
+                     "atol": DEFAULT_ATOL, "max_steps": None}
+"""The defaults of `simulate`'s run settings (None: from the save grid and the step estimate)."""
+
+
+def check_simulate_args(params=None, V=100 / 3.6, *, model=None, runway=None, t_final=None, dt_save=None,
+                        n_save=None, ts=None, psi0=None, y0=None, rtol=None, atol=None, max_steps=None,
+                        settings=None):
     """Every eager check of `simulate` (same arguments), without solving.
 
     Includes the up-front estimates: a save grid over `MAX_SAVE_BYTES` or a step limit over
@@ -210,6 +217,9 @@ def check_simulate_args(params=None, V=100 / 3.6, *, model=None, runway=None, t_
     Raises:
         ArgumentError, ParameterError: naming the argument, the value and the accepted range.
     """
+    t_final, dt_save, psi0, rtol, atol, max_steps = resolve_settings(
+        settings, SIMULATE_DEFAULTS, t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol,
+        max_steps=max_steps)
     model = NLG5() if model is None else model
     params = model.Params.defaults() if params is None else params
     if not isinstance(params, model.Params):
@@ -250,16 +260,17 @@ def simulate(
     *,
     model: GearModel | None = None,
     runway: Runway | None = None,
-    t_final: float = 5.0,
+    t_final: float | None = None,
     dt_save: float | None = None,
     n_save: int | None = None,
     ts=None,
-    psi0: float = DEFAULT_PSI0,
+    psi0: float | None = None,
     y0=None,
-    rtol: float = DEFAULT_RTOL,
-    atol: float = DEFAULT_ATOL,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_steps: int | None = None,
     throw: bool = True,
+    settings: RunSettings | None = None,
 ) -> SimulationResult:
     """Simulates one run of a gear at constant forward speed.
 
@@ -269,16 +280,18 @@ def simulate(
             such as `somieski` and `thota7`).
         model: the gear model (default: `NLG5()`, the reference form).
         runway: runway profile (default: flat).
-        t_final: final time, s (the run starts at 0).
+        t_final: final time, s (the run starts at 0; default 5 s).
         dt_save: spacing of the save grid, s (default 0.5 ms).
         n_save: number of save points instead of `dt_save`.
         ts: explicit save times, s, instead of the two above.
-        psi0: initial displacement of the shimmy angle from equilibrium, rad.
+        psi0: initial displacement of the shimmy angle from equilibrium, rad (default 1e-3).
         y0: full initial state instead of `psi0` (shape (n_states,)).
-        rtol, atol: tolerances of the PID step-size controller.
+        rtol, atol: tolerances of the PID step-size controller (default 1e-8 and 1e-10).
         max_steps: solver step limit (default grows with t_final).
         throw: raise `SolverFailure` for a failed solve (default); if False, return
             the result with its `status` set instead.
+        settings: a `RunSettings` for `t_final`, `dt_save`, `psi0`, `rtol`, `atol` and `max_steps`
+            (a keyword given here wins over it; its other fields are not used).
 
     Returns:
         `SimulationResult`.
@@ -287,6 +300,9 @@ def simulate(
         ArgumentError: for a bad speed, time grid, tolerance or initial state.
         SolverFailure: for a failed solve when `throw` is True.
     """
+    t_final, dt_save, psi0, rtol, atol, max_steps = resolve_settings(
+        settings, SIMULATE_DEFAULTS, t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol,
+        max_steps=max_steps)
     model, params, runway, V, grid, y_init, max_steps = check_simulate_args(
         params, V, model=model, runway=runway, t_final=t_final, dt_save=dt_save, n_save=n_save, ts=ts,
         psi0=psi0, y0=y0, rtol=rtol, atol=atol, max_steps=max_steps)

@@ -8,6 +8,7 @@ one of the `STATUS_NAMES`. The checks of the solver settings every entry point s
 
 from __future__ import annotations
 
+import enum
 import math
 from typing import NamedTuple
 
@@ -18,6 +19,7 @@ import numpy as np
 from jaxtyping import Array, Float, Int
 
 from .._errors import ArgumentError
+from .._json import plain
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters, check_arg
@@ -25,6 +27,7 @@ from ..models._runway import Runway
 
 __all__ = [
     "SolveOutput",
+    "Status",
     "STATUS_NAMES",
     "STATUS_MESSAGES",
     "solve",
@@ -36,19 +39,52 @@ __all__ = [
 DEFAULT_RTOL = 1e-8
 DEFAULT_ATOL = 1e-10
 
-STATUS_NAMES = ("ok", "max_steps", "dt_min", "diverged", "nonfinite", "solver_error")
-"""Status codes of a solve, by index: 0 = ok, 1 = step limit reached, 2 = step size
-fell below its minimum, 3 = the state left its physical bounds (stopped there),
-4 = a saved state is not finite, 5 = any other solver failure."""
+class Status(enum.IntEnum):
+    """How a solve ended: the status code of every run, lane and chunk (an int32 array in results).
 
-STATUS_MESSAGES = (
-    "the solve reached its final time",
-    "the maximum number of solver steps was reached (raise max_steps, or shorten t_final)",
-    "the step size fell below its minimum (the problem is too stiff for Dopri5 here)",
-    "the state left its physical bounds (|angle| > pi/2 or a non-finite value): the motion diverged",
-    "the solution contains non-finite values",
-    "the solver failed for another reason",
-)
+    The codes are plain integers inside jitted code and in the arrays of every result; `Status(code)`
+    gives the member, `.label` the name results and JSON use ("ok", "max_steps", ...) and `.message`
+    a sentence for the user.
+    """
+
+    OK = 0
+    """The solve reached its final time."""
+    MAX_STEPS = 1
+    """The step limit was reached."""
+    DT_MIN = 2
+    """The step size fell below its minimum."""
+    DIVERGED = 3
+    """The state left its physical bounds (the run stopped there)."""
+    NONFINITE = 4
+    """A saved state is not finite."""
+    SOLVER_ERROR = 5
+    """Any other solver failure."""
+
+    @property
+    def label(self) -> str:
+        """The name of the status in results, CSV and JSON ("ok", "max_steps", ...)."""
+        return self.name.lower()
+
+    @property
+    def message(self) -> str:
+        """What the status means, and what to change."""
+        return _MESSAGES[self]
+
+
+_MESSAGES = {
+    Status.OK: "the solve reached its final time",
+    Status.MAX_STEPS: "the maximum number of solver steps was reached (raise max_steps, or shorten t_final)",
+    Status.DT_MIN: "the step size fell below its minimum (the problem is too stiff for Dopri5 here)",
+    Status.DIVERGED: "the state left its physical bounds (|angle| > pi/2 or a non-finite value): the motion diverged",
+    Status.NONFINITE: "the solution contains non-finite values",
+    Status.SOLVER_ERROR: "the solver failed for another reason",
+}
+
+STATUS_NAMES = tuple(s.label for s in Status)
+"""The labels of the status codes, by code: `STATUS_NAMES[code] == Status(code).label`."""
+
+STATUS_MESSAGES = tuple(s.message for s in Status)
+"""The messages of the status codes, by code (`Status(code).message`)."""
 
 
 def default_max_steps(t_final: float, rtol: float = DEFAULT_RTOL) -> int:
@@ -81,15 +117,24 @@ class SolveOutput(NamedTuple):
     num_accepted: Int[Array, ""]
     num_rejected: Int[Array, ""]
 
+    def to_json_dict(self) -> dict:
+        """Every field as plain JSON values: arrays as lists, NaN as None, complex as [re, im]."""
+        return {k: plain(v) for k, v in zip(self._fields, self)}
+
 
 def _status_code(result, ys) -> Int[Array, ""]:
-    R = diffrax.RESULTS
-    code = jnp.where(result == R.successful, 0, 5)
-    code = jnp.where(result == R.max_steps_reached, 1, code)
-    code = jnp.where(result == R.dt_min_reached, 2, code)
-    code = jnp.where(result == R.event_occurred, 3, code)
-    code = jnp.where((code == 0) & ~jnp.all(jnp.isfinite(ys)), 4, code)
+    code = diffrax_status(result)
+    code = jnp.where(result == diffrax.RESULTS.event_occurred, Status.DIVERGED, code)
+    code = jnp.where((code == Status.OK) & ~jnp.all(jnp.isfinite(ys)), Status.NONFINITE, code)
     return code.astype(jnp.int32)
+
+
+def diffrax_status(result) -> Int[Array, ...]:
+    """The `Status` code of a Diffrax result: ok, step limit, minimum step, or another failure."""
+    R = diffrax.RESULTS
+    code = jnp.where(result == R.successful, Status.OK, Status.SOLVER_ERROR)
+    code = jnp.where(result == R.max_steps_reached, Status.MAX_STEPS, code)
+    return jnp.where(result == R.dt_min_reached, Status.DT_MIN, code)
 
 
 @model_keyword

@@ -7,8 +7,8 @@ so a damaged chunk, or one of a run with other settings, is recomputed instead o
 holding a run with other settings, or one another running process holds, is refused.
 
 `sweep` keeps its chunks here; `shimmy_jax.risk` and `shimmy_jax.rollout` use the same store under
-their own metadata file names. The fingerprints of parameters and runways that go into the
-settings are made here too.
+their own metadata file names, all three opening it through `_open_store`. The fingerprints of
+parameters and runways that go into the settings are made here too.
 """
 
 from __future__ import annotations
@@ -131,25 +131,34 @@ def _acquire_lock(out_dir: Path):
     return fh
 
 
-def _open_sweep_store(out_path: Path, settings: dict, overwrite: bool):
-    """Locks and opens (or, with `overwrite`, clears and reopens) a sweep's store; returns the lock or None.
+def _open_store(out_path: Path, meta: dict, overwrite: bool, meta_name: str = "sweep_meta.json", *,
+                process_zero_only: bool = False):
+    """Locks and opens (or, with `overwrite`, clears and reopens) a chunk store; returns the lock or None.
 
-    Only process 0 writes the store, so the other processes hold no lock (None).
+    The one way `sweep`, `shimmy_jax.risk` and `shimmy_jax.rollout` open their stores: a file path is
+    refused, the directory made, its lock taken, and then (the lock released on any error) the store is
+    cleared with `overwrite` and its metadata file `meta_name` written or checked against `meta`. With
+    `process_zero_only` only process 0 writes the store, so the other processes hold no lock (None).
     """
     if out_path.exists() and not out_path.is_dir():
         raise ArgumentError("out_dir", str(out_path), "a directory (this path is a file)")
-    if jax.process_index() != 0:
+    if process_zero_only and jax.process_index() != 0:
         return None
     out_path.mkdir(parents=True, exist_ok=True)
     lock = _acquire_lock(out_path)  # first: released when `lock` is closed at the end (or collected)
     try:
         if overwrite:
-            _clear_out_dir(out_path)
-        _open_out_dir(out_path, settings)
+            _clear_out_dir(out_path, meta_name)
+        _open_out_dir(out_path, meta, meta_name)
     except BaseException:
         lock.close()
         raise
     return lock
+
+
+def _open_sweep_store(out_path: Path, settings: dict, overwrite: bool):
+    """`_open_store` for a sweep: its metadata in sweep_meta.json, written by process 0 only."""
+    return _open_store(out_path, settings, overwrite, process_zero_only=True)
 
 
 # ----- chunks -----------------------------------------------------------------------------------------

@@ -31,7 +31,7 @@ output directory, so an interrupted sweep resumes where it stopped.
 `sweep` runs in phases, each in its own module: the arguments are checked and the lanes laid out in
 blocks and chunks (`_sweep_args`), the chunk store is opened and resumed (`_store`), the chunks still
 to do are solved (`_sweep_run`, with the lock-step and vmap solves in `_chunk_solve`), and the
-finished chunks become a `SweepResult` (`_sweep_result`).
+finished chunks are joined into a `SweepResult` (`_result`, here; the class is in `_sweep_result`).
 """
 
 from __future__ import annotations
@@ -51,6 +51,7 @@ from ..models._params import Parameters
 from ..models._runway import RoughRunway, Runway
 from . import _store, _sweep_args, _sweep_run
 from ._lanes import FIELDS as _FIELDS
+from ._settings import RunSettings, resolve_settings
 from ._solve import STATUS_NAMES
 from ._sweep_args import DEFAULT_STRATEGY, STRATEGIES, LaneLayout, SweepArgs
 from ._sweep_result import SweepResult
@@ -58,6 +59,11 @@ from ._sweep_result import SweepResult
 __all__ = ["SweepResult", "sweep", "STRATEGIES", "DEFAULT_STRATEGY"]
 
 FORMAT_VERSION = 3
+
+
+SWEEP_DEFAULTS = {"t_final": 3.0, "window": 1.0, "dt_sample": 5e-4, "psi0": 1e-3, "rtol": 1e-6, "atol": 1e-9,
+                  "max_steps": None}
+"""The defaults of `sweep`'s run settings (max_steps None: from t_final and rtol)."""
 
 
 def sweep(
@@ -68,13 +74,14 @@ def sweep(
     *,
     model: GearModel | None = None,
     seed: int = 0,
-    t_final: float = 3.0,
-    window: float = 1.0,
-    dt_sample: float = 5e-4,
-    psi0: float = 1e-3,
-    rtol: float = 1e-6,
-    atol: float = 1e-9,
+    t_final: float | None = None,
+    window: float | None = None,
+    dt_sample: float | None = None,
+    psi0: float | None = None,
+    rtol: float | None = None,
+    atol: float | None = None,
     max_steps: int | None = None,
+    settings: RunSettings | None = None,
     strategy: str = DEFAULT_STRATEGY,
     chunk_size: int | None = None,
     lockstep_block: int | None = None,
@@ -99,18 +106,20 @@ def sweep(
         realisations: number of runway realisations (1 for a deterministic runway).
         model: the gear model (default: `NLG5()`).
         seed: PRNG seed of the random runway (integer >= 0).
-        t_final: length of each run, s.
-        window: final window over which amplitudes are taken, s (0 < window <= t_final).
+        t_final: length of each run, s (default 3 s).
+        window: final window over which amplitudes are taken, s (0 < window <= t_final; default 1 s).
         dt_sample: spacing of the angle samples inside the window, s (memory per lane is
-            window / dt_sample numbers).
+            window / dt_sample numbers; default 0.5 ms).
         psi0: initial displacement of the model's angle from equilibrium, rad: one value, or a 1-D
             array of several (the disturbance axis, fused strategy only): every speed, realisation and
             parameter set is then run from each, in one batched call, and the results gain a
             "disturbance" axis after "realisation" (`SweepResult.psi0_rad`,
             `SweepResult.threshold_disturbance`).
-        rtol, atol: tolerances of the PID step-size controller.
+        rtol, atol: tolerances of the PID step-size controller (default 1e-6 and 1e-9).
         max_steps: solver step limit per lane (lock-step: per block); default 25000 per
             simulated second at rtol 1e-6, growing like rtol^(-1/5).
+        settings: a `RunSettings` for the seven arguments above (a keyword given here wins over
+            it, a None field takes the default above; `dt_save` is not used).
         strategy: "fused" (default: each lane its own Dopri5 solve, blocks of lanes in one fused
             loop; the fastest), "lockstep" (lanes share a step in blocks) or "vmap" (independent
             `diffrax.diffeqsolve` solves under `jax.vmap`).
@@ -158,19 +167,22 @@ def sweep(
             runs: it stops within about a segment (0.2 s), keeps every finished chunk in
             `out_dir` and says how many.
     """
+    t_final, window, dt_sample, psi0, rtol, atol, max_steps = resolve_settings(
+        settings, SWEEP_DEFAULTS, t_final=t_final, window=window, dt_sample=dt_sample, psi0=psi0, rtol=rtol,
+        atol=atol, max_steps=max_steps)
     args = _sweep_args.check_sweep_args(params, speeds, runway, realisations, model, seed, t_final, window,
                                         dt_sample, psi0, rtol, atol, max_steps, strategy, keep, runway_dx)
     layout = _sweep_args.lane_layout(args, devices, chunk_size, lockstep_block, block)
-    settings = _settings(args, layout)
+    store_settings = _settings(args, layout)
     if keep:
         keep = _sweep_args.check_keep(keep, args, layout.batch_shape)
     out_path = None if out_dir is None else Path(out_dir)
-    lock = None if out_path is None else _store._open_sweep_store(out_path, settings, overwrite)
+    lock = None if out_path is None else _store._open_sweep_store(out_path, store_settings, overwrite)
 
     lanes = _sweep_run.lane_tables(layout, args.params)
     placement = _sweep_run.shardings(layout.devices)
     mode, rw = _sweep_run.place_runway(args, placement[1])
-    owner = _store._settings_digest(settings)
+    owner = _store._settings_digest(store_settings)
     done: dict[int, dict] = {}
     if out_path is not None:
         done = _store._resume_sweep(out_path, layout.n_chunks, layout.chunk_size, layout.n_lanes, owner)
@@ -194,7 +206,7 @@ def sweep(
             lock.close()
     run_s = time.perf_counter() - t_run0 - compile_s
     trajectories = _keep_trajectories(args, keep) if keep else None
-    return _result(args, layout, done, settings, compile_s, run_s, trajectories)
+    return _result(args, layout, done, store_settings, compile_s, run_s, trajectories)
 
 
 def _settings(args: SweepArgs, layout: LaneLayout) -> dict:

@@ -8,7 +8,6 @@ and their chunks (`LaneLayout`), which depend on the strategy, the backend and t
 from __future__ import annotations
 
 import math
-import os
 from typing import NamedTuple
 
 import jax
@@ -19,6 +18,7 @@ from ..models import NLG5, GearModel
 from ..models._params import Parameters, check_arg
 from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
 from ._chunk_solve import _bucket
+from ._memory import memory_limit_bytes
 from ._metrics import window_grid
 from ._solve import check_tolerances
 
@@ -75,9 +75,15 @@ class LaneLayout(NamedTuple):
     n_chunks: int
 
 
-def _check_int(name, value, lo, text=None):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < lo:
-        raise ArgumentError(name, value, text or f"an integer >= {lo}")
+def _check_int(name, value, lo, hi=None, text=None):
+    """`value` as an int; refused (named) unless it is an integer in [lo, hi] (no upper end when hi is None).
+
+    The refusal accepts `text`, or by default "an integer >= lo [and <= hi]". Shared by `sweep` and
+    `shimmy_jax.risk`.
+    """
+    bad = isinstance(value, bool) or not isinstance(value, (int, np.integer))
+    if bad or value < lo or (hi is not None and value > hi):
+        raise ArgumentError(name, value, text or f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}"))
     return int(value)
 
 
@@ -125,9 +131,7 @@ def _checked_runway(runway, realisations, seed) -> tuple[Runway | RoughRunway, i
     if not isinstance(runway, RoughRunway) and realisations != 1:
         raise ArgumentError("realisations", realisations,
                             "1 for a deterministic runway (flat or measured); several need a RoughRunway")
-    seed = _check_int("seed", seed, 0, "an integer with 0 <= seed < 2**32")
-    if seed >= 2**32:
-        raise ArgumentError("seed", seed, "an integer with 0 <= seed < 2**32")
+    seed = _check_int("seed", seed, 0, 2**32 - 1, "an integer with 0 <= seed < 2**32")
     return runway, realisations, seed
 
 
@@ -164,9 +168,7 @@ def _checked_max_steps(max_steps, t_final: float, rtol) -> int:
             raise ArgumentError("t_final", t_final, f"a run of at most {_MAX_STEPS / 25_000:.4g} s at rtol {rtol:g}",
                                 f"estimated up to {max_steps:.3g} solver steps per run (25000 per simulated "
                                 f"second), more than one run can count ({_MAX_STEPS})")
-    max_steps = _check_int("max_steps", max_steps, 1, f"an integer 1 <= max_steps <= {_MAX_STEPS}")
-    if max_steps > _MAX_STEPS:
-        raise ArgumentError("max_steps", max_steps, f"an integer 1 <= max_steps <= {_MAX_STEPS}")
+    max_steps = _check_int("max_steps", max_steps, 1, _MAX_STEPS, f"an integer 1 <= max_steps <= {_MAX_STEPS}")
     return max_steps
 
 
@@ -229,12 +231,9 @@ def _check_keep_size(keep, t_final: float, model) -> None:
         raise ArgumentError("keep", keep, "a list of (speed index, realisation index) pairs") from None
     n_grid = int(round(t_final / 1e-3)) + 1
     need = n_keep * n_grid * model.n_states * 8
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (ValueError, OSError, AttributeError):
-        total = 16 * 2**30
-    if need > total / 2:
-        raise ArgumentError("keep", f"{n_keep} trajectories", f"at most {total / 2 / 2**30:.1f} GiB of trajectories "
+    limit = memory_limit_bytes()
+    if need > limit:
+        raise ArgumentError("keep", f"{n_keep} trajectories", f"at most {limit / 2**30:.1f} GiB of trajectories "
                             "(half this machine's memory)",
                             f"estimated {need / 2**30:.1f} GiB ({n_keep} x {n_grid} samples x {model.n_states} states)")
 

@@ -103,6 +103,14 @@ def test_impossible_margin_is_reported_not_converged(standard):
     assert r.max_real_part > -0.6
 
 
+def test_upper_bound_too_low_is_reported_not_converged(standard):
+    """The smooth phase ends at the upper bound of C_psi, unstable there: a result, not an exception."""
+    r = tune_damper(standard, 1.0, 80.0, c_bounds=(1.0, 2.0), n_speeds=20, iterations=20, model=sj.NLG5())
+    assert not r.converged and r.C_psi == 2.0
+    assert "no stable design inside the bounds" in r.message and "upper bound" in r.message
+    assert np_worst(dict(STANDARD, C_psi=2.0), 1.0, 80.0) > 0  # the independent model: unstable at C_psi = 2
+
+
 @pytest.mark.slow
 def test_load_range_needs_more_damping(standard, tuned):
     r = tune_damper(standard, 1.0, 80.0, fz_range=(6000.0, 12000.0), iterations=60, model=sj.NLG5())

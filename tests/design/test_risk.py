@@ -252,6 +252,16 @@ def test_resume_and_more_samples_reuse_chunks(calibrated, tmp_path):
         risk(calibrated, d, speeds, samples=100, seed=9, **kw, model=MODEL)
 
 
+def test_bad_bins_refused_before_the_store_is_touched(calibrated, tmp_path):
+    """`bins` is checked with the other arguments: a bad value leaves no directory, lock or metadata behind."""
+    d = parse_uncertain(["C_psi=uniform:5:40"], P)
+    out = tmp_path / "never"
+    with pytest.raises(ArgumentError, match="bins") as exc:
+        risk(calibrated, d, [20.0], samples=10, bins=1, progress=False, out_dir=out, model=MODEL)
+    assert exc.value.key == "bins"
+    assert not out.exists() or not any(out.iterdir())
+
+
 def test_target_ci_keeps_drawing(calibrated):
     d = parse_uncertain(["C_psi=uniform:5:40"], P)
     r = risk(calibrated, d, [V_TEST], samples=100, chunk_size=CHUNK, target_ci=0.05, progress=False, model=MODEL)
