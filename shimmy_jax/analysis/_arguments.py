@@ -5,9 +5,10 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import check_arg
 from .._errors import ArgumentError
 from ..models import GearModel
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 
 __all__ = ["check_speed_range"]
 

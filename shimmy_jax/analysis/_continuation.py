@@ -18,9 +18,10 @@ import numpy as np
 import optimistix as optx
 
 from .. import _interrupts
+from .._checks import check_arg
 from .._errors import ArgumentError
 from ..models import NLG5, GearModel
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ..models._runway import FlatRunway
 from ._shooting import CYCLE_ATOL, CYCLE_RTOL, _make_cycle, _residual, cycle_guess_from_simulation, find_cycle
 

@@ -20,12 +20,13 @@ import optimistix as optx
 from jaxtyping import Array, Bool, Float, Int
 
 from .. import _interrupts
+from .._checks import check_arg
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ._arguments import _check_params, _flatten_batch, check_speed_range
 from ._linearise import _linearise_checked, mode_labels, modes, spectral_abscissa
 from ._sensitivity import _check_on_axis, _sensitivity_sets

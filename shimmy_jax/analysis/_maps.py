@@ -11,12 +11,13 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _interrupts
+from .._checks import check_arg
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
-from ..models._params import G_STANDARD, Parameters, check_arg
+from ..models._params import G_STANDARD, Parameters
 from ._arguments import _check_params, _flatten_batch
 from ._critical import CriticalSpeeds, critical_speeds
 from ._linearise import mode_labels, modes
@@ -126,7 +127,7 @@ def _axis_values(model, params, name, values, axis_arg):
     else:
         params.check_key(name)
         info = params.INFO[name]
-        from ..models._params import check_value
+        from .._checks import check_value
 
         arr = np.asarray(check_value(name, values, info.kind, info.unit, info.low, info.high), np.float64)
     if arr.ndim != 1 or arr.size < 2:

@@ -13,10 +13,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import check_arg
 from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ._arguments import _check_params
 from ._linearise import linearise, modes
 

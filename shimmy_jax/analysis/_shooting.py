@@ -26,13 +26,13 @@ import numpy as np
 import optimistix as optx
 
 from .. import _interrupts
+from .._checks import check_arg, check_speed, check_tolerances
 from .._errors import ArgumentError
 from .._json import plain
 from ..models import NLG5, GearModel
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ..models._runway import FlatRunway
 from ..simulation._simulate import simulate
-from ..simulation._solve import check_speed, check_tolerances
 
 __all__ = ["Cycle", "find_cycle", "cycle_guess_from_simulation"]
 

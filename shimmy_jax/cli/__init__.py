@@ -41,7 +41,7 @@ _SIMULATE_FLAGS = {"t_final": "--t-final", "dt_save": "--dt-save", "psi0": "--ps
 
 
 def _cmd_simulate(args) -> int:
-    from ..models._params import parse_number
+    from .._checks import parse_number
     from ..plot._base import plot_time_response, save_figure
     from ..simulation._simulate import check_simulate_args, simulate
 

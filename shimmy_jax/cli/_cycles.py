@@ -31,7 +31,7 @@ def _cmd_cycles(args) -> int:
     v_min, v_max = check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
     if args.max_points < 3:  # continue_cycles' own limit, checked before the Hopf search
         raise ArgumentError("--max-points", args.max_points, "an integer >= 3")
-    from ..models._params import parse_number
+    from .._checks import parse_number
 
     psi0 = parse_number("--psi0", args.psi0, "real", "rad")
     starts = None

@@ -26,10 +26,10 @@ __all__ = ["register"]
 
 # ----- sensitivity ----------------------------------------------------------------------------------
 def _cmd_sensitivity(args) -> int:
+    from .._checks import parse_number
     from ..analysis._arguments import check_speed_range
     from ..analysis._critical import critical_speeds
     from ..analysis._sensitivity import critical_speed_sensitivities
-    from ..models._params import parse_number
     from ..simulation._gradients import AmplitudeSettings, amplitude_gradients
 
     model, params = load_model_and_params(args)
@@ -145,7 +145,7 @@ def _cmd_tune_risk(args, model, params) -> int:
         if value != default:
             raise ArgumentError(opt, value, "not with --max-risk (make F_z uncertain instead of a load range; "
                                 "only C_psi is tuned)")
-    from ..models._params import parse_number
+    from .._checks import parse_number
 
     max_risk = parse_number("--max-risk", args.max_risk, "open:0:1")
     dists = load_uncertain(args, model.Params)

@@ -7,8 +7,8 @@ import sys
 
 import numpy as np
 
+from .._checks import parse_number
 from .._errors import ArgumentError
-from ..models._params import parse_number
 from ._common import (
     add_devices_option,
     add_model_options,

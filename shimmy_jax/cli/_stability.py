@@ -9,8 +9,8 @@ import sys
 
 import numpy as np
 
+from .._checks import parse_number
 from .._errors import ArgumentError
-from ..models._params import parse_number
 from ._common import (
     add_model_options,
     atomic_path,

@@ -5,8 +5,8 @@ from __future__ import annotations
 import csv
 import sys
 
+from .._checks import parse_number
 from .._errors import ArgumentError
-from ..models._params import parse_number
 from ._common import (
     add_devices_option,
     add_model_options,

@@ -45,11 +45,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .._checks import check_arg
 from .._errors import ArgumentError
 from ..analysis._arguments import check_speed_range
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ._objective import _objective_and_grad, max_real_part_check
 
 __all__ = ["TuneResult", "tune_damper", "TUNABLE"]

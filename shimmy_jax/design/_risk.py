@@ -45,11 +45,11 @@ from pathlib import Path
 import jax
 import numpy as np
 
+from .._checks import check_int
 from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
-from ..simulation._sweep_args import _check_int
 from ._risk_chunks import _ChunkSource, _open_store, _run_chunks, _settings, _Tally
 from ._risk_measures import _worst_nominal_speed
 from ._risk_result import RiskResult
@@ -129,7 +129,7 @@ def _check_target(target_ci, max_samples, samples):
     if target_ci is not None and not (isinstance(target_ci, (int, float)) and 0 < target_ci < 1):
         raise ArgumentError("target_ci", target_ci, "a width 0 < target_ci < 1 of the 95 % interval")
     if target_ci is not None:  # the cap of the draws that --target-ci adds (none without it)
-        max_samples = _check_int("max_samples", max_samples, samples)
+        max_samples = check_int("max_samples", max_samples, samples)
     return max_samples
 
 
@@ -207,10 +207,10 @@ def risk(
     model = default_model(model)
     params, uncertain = _check_sets(model, params, uncertain, load_rule)
     v = _check_speeds(model, speeds)
-    samples = _check_int("samples", samples, 1, MAX_SAMPLES)
-    seed = _check_int("seed", seed, 0, 2**32 - 1)
+    samples = check_int("samples", samples, 1, MAX_SAMPLES)
+    seed = check_int("seed", seed, 0, 2**32 - 1)
     sweep_options = _check_measure(measure, limit, sweep_options)
-    chunk_size = _check_int("chunk_size", DEFAULT_CHUNK[measure] if chunk_size is None else chunk_size, 1)
+    chunk_size = check_int("chunk_size", DEFAULT_CHUNK[measure] if chunk_size is None else chunk_size, 1)
     max_samples = _check_target(target_ci, max_samples, samples)
     bins = check_bins(bins)  # here, not first in `_Tally`: a bad value must touch no file of `out_dir`
     devices = _check_devices(devices, measure, sweep_options)

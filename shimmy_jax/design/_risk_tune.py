@@ -15,11 +15,11 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._checks import check_int, check_value
 from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters, check_value
-from ..simulation._sweep_args import _check_int
+from ..models._params import Parameters
 from ._risk import DEFAULT_CHUNK, MAX_SAMPLES
 from ._risk_samples import draw_params
 from ._risk_stats import Z95, wilson_interval
@@ -313,8 +313,8 @@ def tune_damper_risk(
     model = default_model(model)
     params, v_min, v_max = _check_design(model, params, v_min, v_max, max_risk, criterion)
     c_lo, c_hi = _check_bounds(c_bounds)
-    samples = _check_int("samples", samples, 1, MAX_SAMPLES)
-    seed = _check_int("seed", seed, 0, 2**32 - 1)
+    samples = check_int("samples", samples, 1, MAX_SAMPLES)
+    seed = check_int("seed", seed, 0, 2**32 - 1)
     uncertain = _check_tolerances(params, uncertain, load_rule)
     allowed = _allowed_count(criterion, max_risk, samples)
 

@@ -13,11 +13,12 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .._checks import check_arg
 from .._errors import ArgumentError
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ._objective import _with
 
 __all__ = ["RobustResult", "robust_minimise"]

@@ -18,11 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _interrupts
+from .._checks import check_arg
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
 from ..models import NLG5, GearModel
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ..simulation._rollout_checks import ONE_CHUNK, check_rollout_args
 from ..simulation._rollout_core import _batched_profile, _lane_runways, peak_amplitude, rollout_core
 from ..simulation._settings import RunSettings

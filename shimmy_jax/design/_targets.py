@@ -17,10 +17,10 @@ from pathlib import Path
 
 import numpy as np
 
+from .._checks import check_arg
 from .._errors import ParameterError
 from ..models import GearModel
 from ..models._convention import default_model
-from ..models._params import check_arg
 
 __all__ = ["CalibrationCase", "load_targets", "parse_free"]
 

@@ -25,8 +25,9 @@ from collections.abc import Mapping
 
 import numpy as np
 
+from .._checks import check_value
 from .._errors import ArgumentError, ParameterError
-from ..models._params import Parameters, check_value
+from ..models._params import Parameters
 
 __all__ = ["Uncertain", "KINDS", "parse_uncertain", "uncertain_from_toml", "draw_uniforms"]
 

@@ -16,8 +16,9 @@ import equinox as eqx
 import jax.numpy as jnp
 from jaxtyping import Array, Float
 
+from .._checks import check_arg
 from .._errors import ArgumentError
-from ._params import Parameters, check_arg
+from ._params import Parameters
 from ._runway import Runway
 
 __all__ = ["GearModel", "MAX_SPEED"]

@@ -25,16 +25,13 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from .._errors import ArgumentError, ParameterError
+from .._checks import check_value, parse_number
+from .._errors import ParameterError
 
 __all__ = ["ParamInfo", "Parameters", "G_STANDARD"]
 
 G_STANDARD = 9.81
 """Gravitational acceleration used by the paper's load rule F_z = M_s g, m/s^2."""
-
-MAX_MAGNITUDE = 1e15
-"""Largest accepted |value| of any parameter in SI units: no physical gear quantity comes near it,
-and larger values overflow float64 arithmetic in the equations (products of a few such terms)."""
 
 
 class ParamInfo(NamedTuple):
@@ -58,105 +55,6 @@ class ParamInfo(NamedTuple):
     low: float | None = None
     high: float | None = None
 
-
-def _range_text(kind: str, low: float | None = None, high: float | None = None) -> str:
-    if low is not None or high is not None:
-        if low is not None:
-            lower = f"{low:.6g} <= "
-        else:
-            lower = {"positive": "0 < ", "nonnegative": "0 <= "}.get(kind, "")
-        upper = "" if high is None else f" <= {high:.6g}"
-        extra = ""
-        if kind.startswith("open:"):
-            extra = " and " + _range_text(kind)[len("a finite number with "):]
-        elif low is None and high is not None and kind == "real":
-            lower = ""
-        base = {"positive": "a finite number > 0", "nonnegative": "a finite number >= 0"}.get(kind, "a finite number")
-        return f"{base} with {lower}value{upper}{extra}"
-    cap = f"|value| <= {MAX_MAGNITUDE:.0e}"
-    if kind == "positive":
-        return f"a finite number > 0 with {cap}"
-    if kind == "nonnegative":
-        return f"a finite number >= 0 with {cap}"
-    if kind == "real":
-        return f"a finite number with {cap}"
-    if kind.startswith("open:"):
-        _, lo, hi = kind.split(":")
-        return f"a finite number with {float(lo):.6g} < value < {float(hi):.6g}"
-    raise AssertionError(kind)
-
-
-def _in_range(x: np.ndarray, kind: str) -> np.ndarray:
-    if kind == "positive":
-        return x > 0
-    if kind == "nonnegative":
-        return x >= 0
-    if kind == "real":
-        return np.ones_like(x, dtype=bool)
-    _, lo, hi = kind.split(":")
-    return (x > float(lo)) & (x < float(hi))
-
-
-def check_arg(key: str, value: Any, kind: str, unit: str = "", low: float | None = None,
-              high: float | None = None) -> np.ndarray:
-    """`check_value` for run arguments (speeds, times): raises `ArgumentError`."""
-    try:
-        return check_value(key, value, kind, unit, low, high)
-    except ParameterError as exc:
-        raise ArgumentError(exc.key, exc.value, exc.accepted, exc.reason) from None
-
-
-def check_value(key: str, value: Any, kind: str, unit: str = "", low: float | None = None,
-                high: float | None = None) -> np.ndarray:
-    """Converts `value` to a float64 array and checks it against `kind` and `low <= value <= high`.
-
-    Scalars and arrays (a batch of values) are accepted; every element must pass.
-
-    Raises:
-        ParameterError: naming the key, the offending value and the accepted range.
-    """
-    accepted = _range_text(kind, low, high) + (f" (unit {unit})" if unit else "")
-    if isinstance(value, (bool, np.bool_)) or isinstance(value, (str, bytes)):
-        raise ParameterError(key, value, accepted, "not a number")
-    try:
-        raw = np.asarray(value)
-    except (TypeError, ValueError):
-        raise ParameterError(key, value, accepted, "not a number") from None
-    # Only real numbers: no strings (even numeric ones), booleans, objects or empty arrays.
-    if raw.dtype.kind not in "iuf" or raw.size == 0:
-        raise ParameterError(key, value, accepted, "not a number")
-    arr = raw.astype(np.float64)
-    bad_finite = ~np.isfinite(arr)
-    if bad_finite.any():
-        bad = arr[bad_finite].flat[0] if arr.ndim else float(arr)
-        raise ParameterError(key, float(bad), accepted, "not finite")
-    huge = np.abs(arr) > MAX_MAGNITUDE
-    if huge.any():
-        bad = arr[huge].flat[0] if arr.ndim else float(arr)
-        raise ParameterError(key, float(bad), accepted, "implausibly large")
-    ok = _in_range(arr, kind)
-    if not ok.all():
-        bad = arr[~ok].flat[0] if arr.ndim else float(arr)
-        raise ParameterError(key, float(bad), accepted, "out of range")
-    ok = np.ones_like(arr, dtype=bool)
-    if low is not None:
-        ok &= arr >= low
-    if high is not None:
-        ok &= arr <= high
-    if not ok.all():
-        bad = arr[~ok].flat[0] if arr.ndim else float(arr)
-        raise ParameterError(key, float(bad), accepted, "outside the physically meaningful range")
-    return arr
-
-
-def parse_number(key: str, text: str, kind: str = "real", unit: str = "", low: float | None = None,
-                 high: float | None = None) -> float:
-    """Parses the text of a command-line value as a float and checks it."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise ParameterError(key, text, _range_text(kind, low, high), "not a number") from None
-    return float(check_value(key, value, kind, unit, low, high))
 
 
 class Parameters(eqx.Module):

@@ -29,8 +29,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float, PRNGKeyArray
 
+from .._checks import check_arg
 from .._errors import ArgumentError
-from ._params import check_arg
 
 __all__ = [
     "Runway",

@@ -12,8 +12,8 @@ import diffrax
 import equinox as eqx
 import jax
 import jax.numpy as jnp
-import numpy as np
 
+from .._jit import structure
 from ..models import GearModel
 from . import _lanes
 from ._metrics import smooth_amplitude, steady_amplitude
@@ -183,24 +183,14 @@ _chunk_jit = eqx.filter_jit(_chunk_solve)
 
 
 # ----- compiled programs ----------------------------------------------------------------------------
-_COMPILED: dict = {}
-"""Compiled chunk solves (lock-step, vmap) and fused programs of this process, by `_cache_key` or the fused key."""
-
-
 def _bucket(n: int, smallest: int) -> int:
     """The smallest power of two >= n and >= smallest."""
     return max(smallest, 1 << max(0, int(n) - 1).bit_length())
 
 
-def _structure(obj):
-    """A hashable key for a pytree's structure (static fields included) and its leaves' shapes."""
-    leaves, treedef = jax.tree_util.tree_flatten(obj)
-    return treedef, tuple((np.shape(x), str(getattr(x, "dtype", type(x)))) for x in leaves)
-
-
 def _cache_key(statics, args, max_steps, devices):
     """Chunks of one shape and structure reuse one compiled executable (values are its inputs)."""
     model, strategy, mode, rw, p_axis, block = statics
-    return (type(model), _structure(model), strategy, mode, type(rw), _structure(rw), p_axis, block,
-            _structure(args[6:]), max_steps, tuple(d.id for d in devices))
+    return ("chunk", type(model), structure(model), strategy, mode, type(rw), structure(rw), p_axis, block,
+            structure(args[6:]), max_steps, tuple(d.id for d in devices))
 

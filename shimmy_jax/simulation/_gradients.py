@@ -37,15 +37,16 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _interrupts
+from .._checks import check_arg, check_tolerances
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
 from ..models import NLG5, GearModel
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ..models._runway import FlatRunway, Runway
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
 from ._settings import RunSettings
-from ._solve import check_tolerances, default_max_steps, solve
+from ._solve import default_max_steps, solve
 
 __all__ = [
     "AmplitudeSettings",

@@ -12,15 +12,15 @@ import math
 import jax
 import numpy as np
 
+from .._checks import check_arg, check_tolerances
 from .._errors import ArgumentError
 from ..models import NLG5, GearModel
-from ..models._params import check_arg
 from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
 from ._memory import memory_limit_bytes
 from ._rollout_core import _batched_profile
 from ._settings import resolve_settings
 from ._simulate import DEFAULT_PSI0, MAX_STEPS_ESTIMATE
-from ._solve import check_tolerances, default_max_steps
+from ._solve import default_max_steps
 from ._speed import LinearSpeed, SpeedProfile, TabulatedSpeed, linear_speed
 
 __all__ = ["DEFAULT_THRESHOLD", "check_rollout_args"]

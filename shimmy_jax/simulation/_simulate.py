@@ -22,14 +22,15 @@ from pathlib import Path
 
 import numpy as np
 
+from .._checks import check_arg, check_tolerances
 from .._errors import ArgumentError, SolverFailure
 from .._json import JsonResult
 from ..models import NLG5, GearModel
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ..models._runway import FlatRunway, Runway
 from ._segmented import _solve_segmented
 from ._settings import RunSettings, resolve_settings
-from ._solve import DEFAULT_ATOL, DEFAULT_RTOL, STATUS_MESSAGES, STATUS_NAMES, check_tolerances, default_max_steps
+from ._solve import DEFAULT_ATOL, DEFAULT_RTOL, STATUS_MESSAGES, STATUS_NAMES, default_max_steps
 
 __all__ = [
     "SimulationResult",

@@ -15,14 +15,12 @@ from typing import NamedTuple
 import diffrax
 import equinox as eqx
 import jax.numpy as jnp
-import numpy as np
 from jaxtyping import Array, Float, Int
 
-from .._errors import ArgumentError
 from .._json import plain
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ..models._runway import Runway
 
 __all__ = [
@@ -31,8 +29,6 @@ __all__ = [
     "STATUS_NAMES",
     "STATUS_MESSAGES",
     "solve",
-    "check_speed",
-    "check_tolerances",
     "default_max_steps",
 ]
 
@@ -213,23 +209,4 @@ def solve(
 _solve_jit = eqx.filter_jit(solve)
 
 
-def check_speed(V, name: str = "V") -> np.ndarray:
-    """Checks a speed (m/s, scalar or array): finite and >= 0."""
-    return check_arg(name, V, "nonnegative", "m/s")
-
-
-def check_tolerances(rtol, atol) -> None:
-    """Checks solver tolerances: 1e-14 <= rtol < 1 and atol > 0, both finite."""
-    try:
-        r = float(rtol)
-    except (TypeError, ValueError):
-        r = float("nan")
-    if not (1e-14 <= r < 1.0):
-        raise ArgumentError("rtol", rtol, "a number with 1e-14 <= rtol < 1")
-    try:
-        a = float(atol)
-    except (TypeError, ValueError):
-        a = float("nan")
-    if not (math.isfinite(a) and a > 0):
-        raise ArgumentError("atol", atol, "a finite number > 0")
 

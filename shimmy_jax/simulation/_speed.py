@@ -28,8 +28,8 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
+from .._checks import check_arg
 from .._errors import ArgumentError
-from ..models._params import check_arg
 from ..models._runway import read_pairs
 
 __all__ = ["SpeedProfile", "LinearSpeed", "TabulatedSpeed", "constant_speed", "linear_speed"]

@@ -13,14 +13,14 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from .._checks import check_arg, check_int, check_tolerances
 from .._errors import ArgumentError
 from ..models import NLG5, GearModel
-from ..models._params import Parameters, check_arg
+from ..models._params import Parameters
 from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
 from ._chunk_solve import _bucket
 from ._memory import memory_limit_bytes
 from ._metrics import window_grid
-from ._solve import check_tolerances
 
 __all__ = ["STRATEGIES", "DEFAULT_STRATEGY", "DEFAULT_CHUNK"]
 
@@ -75,17 +75,6 @@ class LaneLayout(NamedTuple):
     n_chunks: int
 
 
-def _check_int(name, value, lo, hi=None, text=None):
-    """`value` as an int; refused (named) unless it is an integer in [lo, hi] (no upper end when hi is None).
-
-    The refusal accepts `text`, or by default "an integer >= lo [and <= hi]". Shared by `sweep` and
-    `shimmy_jax.risk`.
-    """
-    bad = isinstance(value, bool) or not isinstance(value, (int, np.integer))
-    if bad or value < lo or (hi is not None and value > hi):
-        raise ArgumentError(name, value, text or f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}"))
-    return int(value)
-
 
 def check_sweep_args(params, speeds, runway, realisations, model, seed, t_final, window, dt_sample, psi0, rtol, atol,
                      max_steps, strategy, keep, runway_dx) -> SweepArgs:
@@ -127,11 +116,11 @@ def _checked_runway(runway, realisations, seed) -> tuple[Runway | RoughRunway, i
     runway = FlatRunway() if runway is None else runway
     if not isinstance(runway, (Runway, RoughRunway)):
         raise ArgumentError("runway", type(runway).__name__, "a Runway (FlatRunway, MeasuredRunway) or a RoughRunway")
-    realisations = _check_int("realisations", realisations, 1)
+    realisations = check_int("realisations", realisations, 1)
     if not isinstance(runway, RoughRunway) and realisations != 1:
         raise ArgumentError("realisations", realisations,
                             "1 for a deterministic runway (flat or measured); several need a RoughRunway")
-    seed = _check_int("seed", seed, 0, 2**32 - 1, "an integer with 0 <= seed < 2**32")
+    seed = check_int("seed", seed, 0, 2**32 - 1, "an integer with 0 <= seed < 2**32")
     return runway, realisations, seed
 
 
@@ -168,7 +157,7 @@ def _checked_max_steps(max_steps, t_final: float, rtol) -> int:
             raise ArgumentError("t_final", t_final, f"a run of at most {_MAX_STEPS / 25_000:.4g} s at rtol {rtol:g}",
                                 f"estimated up to {max_steps:.3g} solver steps per run (25000 per simulated "
                                 f"second), more than one run can count ({_MAX_STEPS})")
-    max_steps = _check_int("max_steps", max_steps, 1, _MAX_STEPS, f"an integer 1 <= max_steps <= {_MAX_STEPS}")
+    max_steps = check_int("max_steps", max_steps, 1, _MAX_STEPS, f"an integer 1 <= max_steps <= {_MAX_STEPS}")
     return max_steps
 
 
@@ -187,7 +176,7 @@ def lane_layout(args: SweepArgs, devices, chunk_size, lockstep_block, block) -> 
     block = _block_size(strategy, lockstep_block, block, n_lanes, most, equal)
     if chunk_size is None:
         chunk_size = block * n_dev if strategy != "vmap" else equal
-    chunk_size = _check_int("chunk_size", chunk_size, 1)
+    chunk_size = check_int("chunk_size", chunk_size, 1)
     # Lock-step: every device holds whole blocks; vmap: every device as many lanes (a sharded axis divides evenly).
     unit = block * n_dev if strategy in ("lockstep", "vmap") else block
     chunk_size = -(-min(chunk_size, -(-n_lanes // block) * block) // unit) * unit
@@ -205,12 +194,12 @@ def _block_size(strategy: str, lockstep_block, block, n_lanes: int, most: int, e
     if block is not None and strategy != "fused":
         raise ArgumentError("block", block, f"None with strategy '{strategy}' (the fused strategy's block)")
     if strategy == "lockstep":
-        block = equal if lockstep_block is None else _check_int("lockstep_block", lockstep_block, 1)
+        block = equal if lockstep_block is None else check_int("lockstep_block", lockstep_block, 1)
         block = min(block, n_lanes)
     elif strategy == "fused":
         # Default: `most` lanes, or a power of two for fewer, so that sweeps of similar size share one
         # compiled program (in a process, and in the persistent compilation cache across runs).
-        block = min(most, _bucket(n_lanes, 8)) if block is None else _check_int("block", block, 1)
+        block = min(most, _bucket(n_lanes, 8)) if block is None else check_int("block", block, 1)
     else:
         block = 1
     return block

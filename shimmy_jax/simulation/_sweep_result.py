@@ -8,8 +8,8 @@ import warnings
 
 import numpy as np
 
+from .._checks import check_arg
 from .._errors import ArgumentError
-from ..models._params import check_arg
 from ._solve import STATUS_NAMES
 
 __all__ = ["SweepResult"]

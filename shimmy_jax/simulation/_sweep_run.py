@@ -10,7 +10,6 @@ replicated to the devices. The chunks still to do are then solved by the fused s
 from __future__ import annotations
 
 import math
-import time
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -20,8 +19,9 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from .. import _interrupts
+from .._jit import cached, structure
 from . import _fused, _lanes
-from ._chunk_solve import _COMPILED, _bucket, _cache_key, _chunk_jit, _structure
+from ._chunk_solve import _bucket, _cache_key, _chunk_jit
 from ._lanes import fetch as _fetch
 from ._lanes import put as _put
 from ._sweep_args import LaneLayout, SweepArgs
@@ -97,12 +97,7 @@ def _solve_compiled(args: SweepArgs, layout: LaneLayout, lanes: LaneTables, mode
     if todo:
         args0 = (*statics, *lane_inputs(todo[0] * chunk_size), *scalars)
         key = _cache_key(statics, args0, max_steps, layout.devices)
-        compiled = _COMPILED.get(key)
-        if compiled is None:
-            t0 = time.perf_counter()
-            compiled = _chunk_jit.lower(*args0, max_steps).compile()
-            compile_s = time.perf_counter() - t0
-            _COMPILED[key] = compiled
+        compiled, compile_s = cached(key, lambda: _chunk_jit.lower(*args0, max_steps).compile())
     for k in todo:
         n_real = min(chunk_size, n_lanes - k * chunk_size)
         parts = []
@@ -167,13 +162,9 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
             finish_chunk(k, {f: np.concatenate([q[f] for q in parts])[:n_real] for f in _FIELDS})
 
     def compiled_for(carry, params, inputs, extra):
-        key = ("fused", type(model), _structure(model), mode, type(rw), _structure(rw), plan.params_axis, block,
-               _structure((carry, params, inputs, extra)), tuple(d.id for d in devices))
-        hit = _COMPILED.get(key)
-        if hit is None:
-            hit = _COMPILED[key] = plan.compile(carry, params, inputs, extra)
-            return hit
-        return hit[0], 0.0
+        key = ("fused", type(model), structure(model), mode, type(rw), structure(rw), plan.params_axis, block,
+               structure((carry, params, inputs, extra)), tuple(d.id for d in devices))
+        return cached(key, lambda: plan.compile(carry, params, inputs, extra)[0])
 
     # The window's samples padded to a power of two: one compiled program serves windows of similar length.
     padded = np.full(_bucket(ts.size, 16), np.inf)
