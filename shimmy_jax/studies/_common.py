@@ -23,6 +23,7 @@ class StudyResult:
         data: CSV (or other data) files written, relative to the output folder.
         findings: machine-readable results (numbers) for the summary and tests.
         seconds: wall time of the study.
+        conclusions: the paper's conclusions this study checks, each (conclusion, verdict, evidence).
     """
 
     name: str
@@ -32,6 +33,7 @@ class StudyResult:
     data: list = dataclasses.field(default_factory=list)
     findings: dict = dataclasses.field(default_factory=dict)
     seconds: float = float("nan")
+    conclusions: list = dataclasses.field(default_factory=list)
 
 
 def write_csv(path: Path, header: list[str], rows) -> Path:

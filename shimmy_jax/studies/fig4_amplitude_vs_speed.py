@@ -115,4 +115,42 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
         "amplitude falls below the limit-cycle amplitude (dashed) there: the paper's amplitudes depend on how "
         "long it ran.\n\n![fig4](fig4_amplitude_vs_speed.png)"
     )
-    return StudyResult(NAME, TITLE, md, ["fig4_amplitude_vs_speed.png"], [data], findings, time.perf_counter() - t0)
+    return StudyResult(NAME, TITLE, md, ["fig4_amplitude_vs_speed.png"], [data], findings, time.perf_counter() - t0,
+                       conclusions=conclusions(findings))
+
+
+def conclusions(findings: dict) -> list[tuple[str, str, str]]:
+    """The paper's conclusions 1-3 (Section 5) checked on this study's findings: (conclusion, verdict, evidence)."""
+    rows = []
+    f4 = findings
+    b750, b1000 = f4.get("band_750"), f4.get("band_1000")
+    if b750 and b1000:
+        w750, w1000 = b750[1] - b750[0], b1000[1] - b1000[0]
+        rows.append(("1. The critical velocity region widens when M_s increases.",
+                     "holds" if w1000 > w750 else "does not hold",
+                     f"unstable band {b750[0] * 3.6:.1f}-{b750[1] * 3.6:.1f} km/h for 750 kg, "
+                     f"{b1000[0] * 3.6:.1f}-{b1000[1] * 3.6:.1f} km/h for 1000 kg (eigenvalues, F_z = M_s g)"))
+    a750, a1000 = f4.get("peak_flat_750"), f4.get("peak_flat_1000")
+    if a750 is not None and a1000 is not None:
+        rows.append(("2. The shimmy amplitude increases with M_s.",
+                     "holds" if a1000 > a750 else "does not hold",
+                     f"peak steady amplitude on the flat runway {a750:.4f} rad (750 kg), "
+                     f"{a1000:.4f} rad (1000 kg)"))
+    ratios = []
+    for m in ("750", "1000"):
+        rf, rr = f4.get(f"peak_flat_{m}"), f4.get(f"peak_rough_{m}")
+        if rf and rr is not None:
+            ratios.append((m, rf, rr, rr / rf))
+    if ratios:
+        strong = all(r > 1.5 for *_, r in ratios)
+        some = all(r > 1.05 for *_, r in ratios)
+        lows = [(m, f4.get(f"band_flat_sim_{m}"), f4.get(f"band_rough_sim_{m}")) for m in ("750", "1000")]
+        edge = "; ".join(f"{m} kg: onset {bf[0] * 3.6:.0f} km/h flat, {br[0] * 3.6:.0f} km/h rough"
+                         for m, bf, br in lows if bf and br)
+        rows.append(("3. The amplitude increases dramatically on the rough runway (the band moves little).",
+                     "holds" if strong else ("partly holds" if some else "does not hold"),
+                     "peak mean amplitude flat -> rough: "
+                     + "; ".join(f"{m} kg {rf:.3f} -> {rr:.3f} rad (x{r:.2f})" for m, rf, rr, r in ratios)
+                     + f" (paper: x3.3 and x1.33). Shimmy onset in the runs: {edge}; above the upper edge the "
+                     "rough runway keeps forcing psi (no upper edge is visible in the rough runs)"))
+    return rows

@@ -82,4 +82,27 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
         "|---|---|---|---|---|---|\n" + table + "\n\n"
         + "\n".join(f"![{n}]({n})" for n in figures)
     )
-    return StudyResult(NAME, TITLE, md, figures, data, findings, time.perf_counter() - t0)
+    return StudyResult(NAME, TITLE, md, figures, data, findings, time.perf_counter() - t0,
+                       conclusions=conclusions(findings))
+
+
+def conclusions(findings: dict) -> list[tuple[str, str, str]]:
+    """The paper's conclusions 4 and 5 (Section 5) checked on this study's findings: (conclusion, verdict, evidence)."""
+    rows = []
+    tr = findings
+    flat_ok = (not tr["30kmh_flat"]["growing"]) and tr["100kmh_flat"]["growing"]
+    r30, r100 = tr["30kmh_rough"]["psi_last_0.5s"], tr["100kmh_rough"]["psi_last_0.5s"]
+    rough_ok = r30 < 0.25 * r100
+    verdict = "holds" if flat_ok and rough_ok else ("holds on the flat runway" if flat_ok else "does not hold")
+    rows.append(("4. Responses decay in the stable region and diverge in the unstable region.", verdict,
+                 "M_s = 1000 kg, max|psi| over the first 0.25 s -> the last 0.5 s: "
+                 + "; ".join(f"{k.replace('kmh_', ' km/h, ')}: {v['psi_first_0.25s']:.3g} -> "
+                             f"{v['psi_last_0.5s']:.3g} rad" for k, v in tr.items())
+                 + ". On the rough runway the stable speed shows a forced vibration that does not decay to "
+                 f"zero but stays {r100 / max(r30, 1e-300):.0f}x below the shimmy at 100 km/h"))
+    rows.append(("5. Phase portraits spiral inwards when stable and outwards when unstable (onto a limit cycle).",
+                 "holds" if flat_ok else "does not hold",
+                 "flat runway: the 30 km/h portrait spirals in to the origin, the 100 km/h one out onto the limit "
+                 "cycle that the cubic tire law bounds (time-response figures; the limit-cycle branch is in "
+                 "the Fig. 4 section)"))
+    return rows
