@@ -19,6 +19,7 @@ from ._errors import ArgumentError as ArgumentError
 from ._errors import ParameterError as ParameterError
 from ._errors import ShimmyError as ShimmyError
 from ._errors import SolverFailure as SolverFailure
+from ._errors import SweepInterrupted as SweepInterrupted
 from ._version import __version__ as __version__
 from .analysis._continuation import CycleBranch as CycleBranch
 from .analysis._continuation import continue_cycles as continue_cycles

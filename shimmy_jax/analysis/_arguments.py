@@ -8,6 +8,7 @@ import numpy as np
 from .._checks import check_arg
 from .._errors import ArgumentError
 from ..models import GearModel
+from ..models._convention import model_and_params
 from ..models._params import Parameters
 
 __all__ = ["check_speed_range"]
@@ -29,9 +30,7 @@ def check_speed_range(v_min, v_max, names=("v_min", "v_max")) -> tuple[float, fl
 
 
 def _check_params(model: GearModel, params) -> Parameters:
-    params = model.Params.defaults() if params is None else params
-    if not isinstance(params, model.Params):
-        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    model, params = model_and_params(model, params)
     model.check_params(params)  # conditions between values (e.g. T7's strut buckling load)
     return params
 

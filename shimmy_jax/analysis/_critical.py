@@ -220,6 +220,17 @@ def critical_speeds(
 
     Raises:
         ArgumentError: for a bad range, grid size or tolerance.
+
+    Examples:
+        >>> import numpy as np
+        >>> import shimmy_jax as sj
+        >>> params = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
+        >>> report = sj.critical_speeds(params, 0.5, 90.0).report()
+        >>> [round(v, 3) for v in report.critical_speeds_mps]  # onset and end of the shimmy band, m/s
+        [10.25, 58.301]
+        >>> batch = sj.critical_speeds(params.replace(C_psi=np.array([15.0, 60.0])), 0.5, 90.0)
+        >>> batch.batch_shape, [len(batch.report(i).critical_speeds_mps) for i in range(2)]
+        ((2,), [2, 0])
     """
     model = default_model(model)
     import time

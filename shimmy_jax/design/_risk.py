@@ -73,8 +73,6 @@ def _check_sets(model, params, uncertain, load_rule):
     """(params, uncertain): the single nominal set and the distributions, checked together and with the load rule."""
     from ..analysis._arguments import _check_params
 
-    if not isinstance(model, GearModel):
-        raise ArgumentError("model", type(model).__name__, "a GearModel instance (e.g. shimmy_jax.NLG5())")
     params = _check_params(model, params)
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single nominal parameter set")

@@ -11,15 +11,34 @@ from __future__ import annotations
 import functools
 import warnings
 
+from .._errors import ArgumentError
 from ._base import GearModel
 from ._nlg5 import NLG5
+from ._params import Parameters
 
-__all__ = ["default_model", "model_keyword"]
+__all__ = ["default_model", "model_and_params", "model_keyword"]
 
 
 def default_model(model: GearModel | None) -> GearModel:
     """`model`, or the paper's nose gear (`NLG5()`) when it is None."""
     return NLG5() if model is None else model
+
+
+def model_and_params(model: GearModel | None, params: Parameters | None) -> tuple[GearModel, Parameters]:
+    """The model (default `NLG5()`) and a parameter set of it (default: its defaults), both type-checked.
+
+    Each entry point adds its own conditions (batch shape, `model.check_params`) after this.
+
+    Raises:
+        ArgumentError: naming `model` or `params` when either is of the wrong type.
+    """
+    model = default_model(model)
+    if not isinstance(model, GearModel):
+        raise ArgumentError("model", type(model).__name__, "a GearModel instance (e.g. shimmy_jax.NLG5())")
+    params = model.Params.defaults() if params is None else params
+    if not isinstance(params, model.Params):
+        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    return model, params
 
 
 def model_keyword(fn):

@@ -42,6 +42,7 @@ from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
 from ..models import NLG5, GearModel
+from ..models._convention import model_and_params
 from ..models._params import Parameters
 from ..models._runway import FlatRunway, Runway
 from ._metrics import smooth_amplitude, steady_amplitude, window_grid
@@ -160,9 +161,7 @@ def _set(params: Parameters, values: dict) -> Parameters:
 
 
 def _check_single(model, params):
-    params = model.Params.defaults() if params is None else params
-    if not isinstance(params, model.Params):
-        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    model, params = model_and_params(model, params)
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single parameter set")
     model.check_params(params)

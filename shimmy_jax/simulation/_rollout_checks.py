@@ -14,7 +14,8 @@ import numpy as np
 
 from .._checks import check_arg, check_tolerances
 from .._errors import ArgumentError
-from ..models import NLG5, GearModel
+from ..models import GearModel
+from ..models._convention import model_and_params
 from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
 from ._memory import memory_limit_bytes
 from ._rollout_core import _batched_profile
@@ -119,10 +120,7 @@ def check_rollout_args(params=None, profile=None, *, model=None, runway=None, re
     t_final, dt_save, psi0, rtol, atol, max_steps = resolve_settings(
         settings, ROLLOUT_DEFAULTS, t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol,
         max_steps=max_steps)
-    model = NLG5() if model is None else model
-    params = model.Params.defaults() if params is None else params
-    if not isinstance(params, model.Params):
-        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    model, params = model_and_params(model, params)
     if len(params.batch_shape) > 1:
         raise ArgumentError("params", f"batch shape {params.batch_shape}", "a single set or a 1-D batch of sets")
     model.check_params(params)

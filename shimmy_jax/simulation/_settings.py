@@ -31,6 +31,14 @@ class RunSettings:
         psi0: initial displacement of the shimmy angle from equilibrium, rad.
         rtol, atol: tolerances of the Dopri5 PID step-size controller.
         max_steps: solver step limit (None: grows with t_final and rtol).
+
+    Examples:
+        >>> import shimmy_jax as sj
+        >>> quick = sj.RunSettings(t_final=1.0, window=0.5, rtol=1e-7)
+        >>> quick.replace(t_final=2.0).t_final, quick.atol is None  # None: each entry point's default
+        (2.0, True)
+        >>> sj.AmplitudeSettings.of(quick).atol  # the gradients' default filled in
+        1e-10
     """
 
     t_final: float | None = None

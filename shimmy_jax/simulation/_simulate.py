@@ -25,7 +25,8 @@ import numpy as np
 from .._checks import check_arg, check_tolerances
 from .._errors import ArgumentError, SolverFailure
 from .._json import JsonResult
-from ..models import NLG5, GearModel
+from ..models import GearModel
+from ..models._convention import model_and_params
 from ..models._params import Parameters
 from ..models._runway import FlatRunway, Runway
 from ._segmented import _solve_segmented
@@ -221,10 +222,7 @@ def check_simulate_args(params=None, V=100 / 3.6, *, model=None, runway=None, t_
     t_final, dt_save, psi0, rtol, atol, max_steps = resolve_settings(
         settings, SIMULATE_DEFAULTS, t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol,
         max_steps=max_steps)
-    model = NLG5() if model is None else model
-    params = model.Params.defaults() if params is None else params
-    if not isinstance(params, model.Params):
-        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    model, params = model_and_params(model, params)
     if params.batch_shape != ():
         raise ArgumentError("params", f"batch shape {params.batch_shape}",
                             "a single parameter set (use sweep() for batches)")
@@ -300,6 +298,16 @@ def simulate(
     Raises:
         ArgumentError: for a bad speed, time grid, tolerance or initial state.
         SolverFailure: for a failed solve when `throw` is True.
+
+    Examples:
+        >>> import shimmy_jax as sj
+        >>> params = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
+        >>> run = sj.simulate(params, 100 / 3.6, t_final=0.5)
+        >>> run.status, float(run.ts[-1]), run.ys.shape == (len(run.ts), len(run.state_names))
+        ('ok', 0.5, True)
+        >>> same = sj.simulate(params, 100 / 3.6, settings=sj.RunSettings(t_final=0.5))
+        >>> bool((same.ys == run.ys).all())
+        True
     """
     t_final, dt_save, psi0, rtol, atol, max_steps = resolve_settings(
         settings, SIMULATE_DEFAULTS, t_final=t_final, dt_save=dt_save, psi0=psi0, rtol=rtol, atol=atol,

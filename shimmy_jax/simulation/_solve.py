@@ -41,6 +41,13 @@ class Status(enum.IntEnum):
     The codes are plain integers inside jitted code and in the arrays of every result; `Status(code)`
     gives the member, `.label` the name results and JSON use ("ok", "max_steps", ...) and `.message`
     a sentence for the user.
+
+    Examples:
+        >>> import shimmy_jax as sj
+        >>> sj.Status(1).label, sj.STATUS_NAMES[sj.Status.DIVERGED]
+        ('max_steps', 'diverged')
+        >>> sj.Status.MAX_STEPS.message
+        'the maximum number of solver steps was reached (raise max_steps, or shorten t_final)'
     """
 
     OK = 0

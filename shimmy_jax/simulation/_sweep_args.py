@@ -15,7 +15,8 @@ import numpy as np
 
 from .._checks import check_arg, check_int, check_tolerances
 from .._errors import ArgumentError
-from ..models import NLG5, GearModel
+from ..models import GearModel
+from ..models._convention import model_and_params
 from ..models._params import Parameters
 from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
 from ._chunk_solve import _bucket
@@ -100,12 +101,7 @@ def check_sweep_args(params, speeds, runway, realisations, model, seed, t_final,
 
 def _checked_model(model, params) -> tuple[GearModel, Parameters]:
     """The model (default NLG5) specialised to its validated parameter set (default: its defaults)."""
-    model = NLG5() if model is None else model
-    if not isinstance(model, GearModel):
-        raise ArgumentError("model", type(model).__name__, "a GearModel instance (e.g. shimmy_jax.NLG5())")
-    params = model.Params.defaults() if params is None else params
-    if not isinstance(params, model.Params):
-        raise ArgumentError("params", type(params).__name__, f"a {model.Params.__name__} for model '{model.name}'")
+    model, params = model_and_params(model, params)
     params.validate()
     model = model.specialise(params)  # terms that vanish for these parameters are not traced
     return model, params

@@ -6,9 +6,7 @@ import pytest
 from reference_nlg5 import TABLE1, rhs
 
 import shimmy_jax as sj
-from shimmy_jax.analysis._continuation import continue_cycles
-from shimmy_jax.analysis._cycle_gradients import cycle_amplitude
-from shimmy_jax.analysis._shooting import find_cycle
+from shimmy_jax import continue_cycles, cycle_amplitude, find_cycle
 
 STANDARD = dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81)
 

@@ -117,8 +117,7 @@ def test_call_honours_sigint_while_xla_computes():
 def test_run_command_honours_sigint_outside_call_and_keeps_the_commands_own_message():
     """A command computing on its own thread (not through `call`: a compilation, say) is left at once;
     one that stops at its next check raises its own interrupt, whose message says what it saved."""
-    from shimmy_jax import _interrupts
-    from shimmy_jax._errors import SweepInterrupted
+    from shimmy_jax import SweepInterrupted, _interrupts
 
     f, x, n = _long_xla_loop()
     t0 = time.monotonic()

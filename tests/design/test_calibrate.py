@@ -13,9 +13,8 @@ import pytest
 from reference_nlg5 import TABLE1, rhs
 
 import shimmy_jax as sj
+from shimmy_jax import calibrate, load_targets
 from shimmy_jax.cli import main
-from shimmy_jax.design._calibrate import calibrate
-from shimmy_jax.design._targets import load_targets
 
 
 def np_abscissa(p, V, h=1e-7):

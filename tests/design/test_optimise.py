@@ -15,9 +15,9 @@ from reference_nlg5 import TABLE1, rhs
 from scipy.optimize import minimize_scalar
 
 import shimmy_jax as sj
+from shimmy_jax import tune_damper
 from shimmy_jax.cli import main
 from shimmy_jax.design._objective import max_real_part_check
-from shimmy_jax.design._optimise import tune_damper
 
 STANDARD = dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81)
 
@@ -167,8 +167,7 @@ def test_cli_tune_damper_failure_exit_status(capsys):
 def test_robust_minimisation_lowers_the_expected_amplitude(standard, tmp_path):
     import jax
 
-    from shimmy_jax.design._robust import robust_minimise
-    from shimmy_jax.simulation._gradients import AmplitudeSettings
+    from shimmy_jax import AmplitudeSettings, robust_minimise
 
     rough = sj.RoughRunway(n_harmonics=16)
     runways = [rough.realise(jax.random.PRNGKey(1))]
@@ -187,8 +186,7 @@ def test_robust_minimisation_lowers_the_expected_amplitude(standard, tmp_path):
 
 
 def test_robust_minimisation_refuses_a_failing_start(standard):
-    from shimmy_jax.design._robust import robust_minimise
-    from shimmy_jax.simulation._gradients import AmplitudeSettings
+    from shimmy_jax import AmplitudeSettings, robust_minimise
 
     settings = AmplitudeSettings(t_final=0.5, window=0.2, max_steps=20)
     with pytest.raises(sj.ArgumentError, match="lane"):

@@ -14,12 +14,18 @@ import pytest
 from reference_nlg5 import rhs as ref_rhs
 
 import shimmy_jax as sj
-from shimmy_jax._errors import ArgumentError, ParameterError
+from shimmy_jax import (
+    ArgumentError,
+    ParameterError,
+    Uncertain,
+    parse_uncertain,
+    risk,
+    sobol_first_order,
+    wilson_interval,
+)
 from shimmy_jax.analysis import _hurwitz
 from shimmy_jax.cli import main
-from shimmy_jax.design._risk import risk
-from shimmy_jax.design._risk_stats import sobol_first_order, wilson_interval
-from shimmy_jax.design._uncertain import Uncertain, parse_uncertain, uncertain_from_toml
+from shimmy_jax.design._uncertain import uncertain_from_toml
 
 MODEL = sj.NLG5()
 P = sj.NLG5Params
@@ -326,7 +332,7 @@ def test_tune_damper_risk_refusals(capsys, argv, needle):
 
 @pytest.mark.slow
 def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
-    from shimmy_jax.design._risk_tune import tune_damper_risk
+    from shimmy_jax import tune_damper_risk
 
     d = parse_uncertain(["C_psi=uniform:13.77:16.84", "K_psi=lognormal:32597:0.05", "M_s=uniform:675:825"], P)
     r = tune_damper_risk(

@@ -188,7 +188,7 @@ def _reference_abscissa(p, V):
 def test_stability_reports_inside_and_outside_the_gap(capsys):
     import json
 
-    from shimmy_jax.analysis._freeplay import freeplay_linearisations
+    from shimmy_jax import freeplay_linearisations
     from shimmy_jax.cli import main
 
     b = math.radians(0.5)
@@ -273,7 +273,7 @@ def test_cli_sweep_psi0_list(tmp_path, capsys):
 def test_amplitude_gradient_wrt_new_terms_matches_finite_differences(standard_params):
     """d A / d p of the steady amplitude (peak |psi| over the window) through the solve, against central
     differences with a relative step 1e-4 (tolerances 1e-10: the solver's noise stays near 1e-6 of A)."""
-    from shimmy_jax.simulation._gradients import AmplitudeSettings, amplitude, amplitude_gradients
+    from shimmy_jax import AmplitudeSettings, amplitude, amplitude_gradients
 
     settings = AmplitudeSettings(t_final=0.6, window=0.2, rtol=1e-10, atol=1e-12, measure="steady", psi0=0.01)
     p = standard_params.replace(C_psi2=0.5, M_friction=3.0, friction_smoothing=0.05, psi_freeplay=0.002)
@@ -334,8 +334,7 @@ def test_friction_folds_sit_where_the_threshold_disturbance_changes(standard_par
 def test_amplitude_objective_tunes_the_quadratic_damper(standard_params):
     """robust_minimise (the amplitude objective) with C_psi2 free, on a gear with every new term set:
     every step lowers the amplitude, by raising C_psi2 (more damping, less shimmy)."""
-    from shimmy_jax.design._robust import robust_minimise
-    from shimmy_jax.simulation._gradients import AmplitudeSettings
+    from shimmy_jax import AmplitudeSettings, robust_minimise
 
     p = standard_params.replace(M_friction=1.0, C_psi2=1.0, psi_freeplay=0.002)
     settings = AmplitudeSettings(t_final=0.6, window=0.2, psi0=0.01, rtol=1e-7, atol=1e-9, measure="steady")

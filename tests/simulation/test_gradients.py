@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import shimmy_jax as sj
+from shimmy_jax import AmplitudeSettings, amplitude, amplitude_gradients
 from shimmy_jax.cli import main
-from shimmy_jax.simulation._gradients import AmplitudeSettings, amplitude, amplitude_gradients
 
 KEYS = ("K_psi", "K_t", "C_psi", "C_t", "M_u", "c1", "c3", "n", "sigma")
 SPEEDS = (5.0, 30.0)
@@ -149,7 +149,7 @@ def test_cli_sensitivity_json(tmp_path, capsys, standard):
 def test_cli_sensitivity_cycle_measure(capsys, standard):
     """--measure cycle: the limit-cycle amplitude's gradient against a finite difference of find_cycle
     (central, h = 1e-4 * 15 N m s/rad; accepted 1e-3 relative: the cycles are converged to 1e-9)."""
-    from shimmy_jax.analysis._shooting import find_cycle
+    from shimmy_jax import find_cycle
 
     argv = ["sensitivity", "--set", "K_psi=20000", "--set", "C_psi=15", "--load-rule", "--speed-kmh", "100",
             "--measure", "cycle", "--v-min", "1", "--v-max", "80", "--json"]
