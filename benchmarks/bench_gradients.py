@@ -27,13 +27,8 @@ import jax.numpy as jnp
 import numpy as np
 
 import shimmy_jax as sj
-from shimmy_jax.simulation._gradients import (
-    STIFFNESS_DAMPING,
-    AmplitudeSettings,
-    _amplitude_core,
-    _batch_values_and_grads,
-    _stack_runways,
-)
+from shimmy_jax.simulation._gradients import STIFFNESS_DAMPING, _amplitude_core, _batch_values_and_grads, _stack_runways
+from shimmy_jax.simulation._settings import AmplitudeSettings
 
 REPEATS = 3
 

@@ -37,13 +37,13 @@ speeds = np.linspace(1.0, 90.0, 100)
 walls = []
 for _ in range(repeats):
     t0 = time.perf_counter()
-    r = risk(model, base, unc, speeds, samples=n, load_rule=True, progress=False, devices=jax.devices())
+    r = risk(base, unc, speeds, model=model, samples=n, load_rule=True, progress=False, devices=jax.devices())
     walls.append(time.perf_counter() - t0)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 eig = float("nan")
 if sys.argv[3] == "1":
     b = draw_params(base, unc, draw_uniforms(0, 0, 1024, 4), load_rule=True)
-    f = jax.jit(jax.vmap(lambda p: jax.vmap(lambda v: sj.spectral_abscissa(model, p, v))(jnp.asarray(speeds))))
+    f = jax.jit(jax.vmap(lambda p: jax.vmap(lambda v: sj.spectral_abscissa(p, v, model=model))(jnp.asarray(speeds))))
     m = f(b).block_until_ready()
     t0 = time.perf_counter(); m = f(b).block_until_ready(); eig = time.perf_counter() - t0
 print(" ".join(f"{w:.3f}" for w in walls), peak, f"{eig:.3f}", f"{r.p_unstable.max():.4f}", r.failed)

@@ -82,13 +82,13 @@ from .models._runway import RoughRunway as RoughRunway
 from .models._runway import Runway as Runway
 from .models._runway import roughness_psd as roughness_psd
 from .simulation._gradients import AmplitudeGradients as AmplitudeGradients
-from .simulation._gradients import AmplitudeSettings as AmplitudeSettings
 from .simulation._gradients import amplitude as amplitude
 from .simulation._gradients import amplitude_gradients as amplitude_gradients
 from .simulation._metrics import smooth_amplitude as smooth_amplitude
 from .simulation._metrics import steady_amplitude as steady_amplitude
 from .simulation._rollout import rollout as rollout
 from .simulation._rollout_result import RolloutResult as RolloutResult
+from .simulation._settings import AmplitudeSettings as AmplitudeSettings
 from .simulation._settings import RunSettings as RunSettings
 from .simulation._simulate import SimulationResult as SimulationResult
 from .simulation._simulate import simulate as simulate

@@ -67,6 +67,10 @@ def test_dict_access_of_a_root_locus_is_deprecated(standard_params):
         np.testing.assert_array_equal(locus["speeds"], locus.speeds)
     with pytest.raises(KeyError):
         locus["nope"]
+    assert "speeds" in locus and "nope" not in locus
+    with pytest.warns(DeprecationWarning):
+        as_dict = dict(locus)
+    assert set(as_dict) == {"speeds", "eigenvalues", "dominant", "mode_names"}
 
 
 def test_cycle_branch_to_json_is_deprecated():

@@ -20,6 +20,7 @@ import optimistix as optx
 from .. import _interrupts
 from .._checks import check_arg
 from .._errors import ArgumentError
+from .._json import plain
 from ..models import NLG5, GearModel
 from ..models._params import Parameters
 from ..models._runway import FlatRunway
@@ -94,7 +95,7 @@ class CycleBranch:
 
     def to_json_dict(self) -> dict:
         """The branch as plain JSON values (the `cycles` command's `branches` entries)."""
-        return {
+        return plain({
             "speed_mps": [float(v) for v in self.values],
             "amplitude_rad": [float(a) for a in self.amplitude_rad],
             "period_s": [float(t) for t in self.period_s],
@@ -104,7 +105,7 @@ class CycleBranch:
             "segments": self.segments(),
             "period_doublings": [int(i) for i in self.period_doublings],
             "end_reasons": list(self.end_reasons),
-        }
+        })
 
     def to_json(self) -> dict:
         """Deprecated: `to_json_dict()` (the other results' `to_json` returns a string)."""

@@ -244,6 +244,15 @@ class RootLocus(JsonResult):
                       f"use root_locus(...).{key}", DeprecationWarning, stacklevel=2)
         return getattr(self, key)
 
+    def keys(self):
+        """Deprecated with the dict access: the field names (so `dict(locus)` still works)."""
+        warnings.warn("root_locus(...).keys() is deprecated and will be removed in the next release; use the "
+                      "attributes speeds, eigenvalues, dominant, mode_names", DeprecationWarning, stacklevel=2)
+        return [f.name for f in dataclasses.fields(self)]
+
+    def __contains__(self, key) -> bool:
+        return key in {f.name for f in dataclasses.fields(self)}
+
 
 @model_keyword
 def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = None) -> RootLocus:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import json
 
+from .._json import plain
+
 __all__ = ["StabilityReport"]
 
 
@@ -53,12 +55,12 @@ class StabilityReport:
 
     def to_json_dict(self) -> dict:
         """The command line's JSON object."""
-        return {
+        return plain({
             "critical_speeds_mps": self.critical_speeds_mps,
             "unstable_intervals_mps": self.unstable_intervals_mps,
             "crossings": self.crossings,
             "max_real_part": self.max_real_part,
-        }
+        })
 
     def to_json(self) -> str:
         """`to_json_dict()` as one line of JSON."""

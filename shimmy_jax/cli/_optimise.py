@@ -30,7 +30,8 @@ def _cmd_sensitivity(args) -> int:
     from ..analysis._arguments import check_speed_range
     from ..analysis._critical import critical_speeds
     from ..analysis._sensitivity import critical_speed_sensitivities
-    from ..simulation._gradients import AmplitudeSettings, amplitude_gradients
+    from ..simulation._gradients import amplitude_gradients
+    from ..simulation._settings import AmplitudeSettings
 
     model, params = load_model_and_params(args)
     speed = parse_number("--speed-kmh", str(args.speed_kmh), "positive", "km/h") / 3.6

@@ -38,6 +38,7 @@ import numpy as np
 import optimistix as optx
 
 from .._errors import ArgumentError, ShimmyError
+from .._json import plain
 from ..analysis._critical import critical_speeds
 from ..analysis._linearise import straight_running
 from ..models import GearModel
@@ -201,9 +202,9 @@ class CalibrationResult:
 
     def to_json_dict(self) -> dict:
         """The command line's JSON object (`calibration.json`)."""
-        return {"fitted": self.fitted, "start": self.start, "bounds": self.bounds, "at_bound": self.at_bound,
+        return plain({"fitted": self.fitted, "start": self.start, "bounds": self.bounds, "at_bound": self.at_bound,
                 "targets": self.rows, "cost": self.cost, "converged": self.converged, "steps": self.steps,
-                "message": self.message}
+                "message": self.message})
 
     def to_json(self) -> str:
         """`to_json_dict()` as one line of JSON."""

@@ -47,6 +47,7 @@ import optax
 
 from .._checks import check_arg
 from .._errors import ArgumentError
+from .._json import plain
 from ..analysis._arguments import check_speed_range
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
@@ -95,8 +96,8 @@ class TuneResult:
 
     def to_json_dict(self) -> dict:
         """The command line's JSON object."""
-        return {"C_psi": self.C_psi, "K_psi": self.K_psi, "max_real_part": self.max_real_part,
-                "iterations": self.iterations, "converged": self.converged}
+        return plain({"C_psi": self.C_psi, "K_psi": self.K_psi, "max_real_part": self.max_real_part,
+                "iterations": self.iterations, "converged": self.converged})
 
     def to_json(self) -> str:
         """`to_json_dict()` as one line of JSON."""

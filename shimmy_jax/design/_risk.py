@@ -50,6 +50,8 @@ from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
+from ..simulation._settings import resolve_settings
+from ..simulation._sweep import SWEEP_DEFAULTS
 from ._risk_chunks import _ChunkSource, _open_store, _run_chunks, _settings, _Tally
 from ._risk_measures import _worst_nominal_speed
 from ._risk_result import RiskResult
@@ -114,6 +116,11 @@ def _check_measure(measure, limit, sweep_options):
             if bad in sweep_options:
                 raise ArgumentError("sweep_options", bad, "sweep arguments other than out_dir, progress, model, "
                                     "keep and overwrite (risk sets those)")
+        settings = sweep_options.pop("settings", None)
+        if settings is not None:  # its fields as the sweep's keywords (a keyword given beside it wins)
+            values = resolve_settings(settings, {k: None for k in SWEEP_DEFAULTS})
+            given = {k: v for k, v in zip(SWEEP_DEFAULTS, values) if v is not None}
+            sweep_options = {**given, **sweep_options}
     else:
         if limit is not None:
             raise ArgumentError("limit", limit, "None with measure 'stability' (a limit is for 'amplitude')")

@@ -19,6 +19,7 @@ from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
+from ..simulation._settings import AmplitudeSettings
 from ._objective import _with
 
 __all__ = ["RobustResult", "robust_minimise"]
@@ -61,6 +62,10 @@ class RobustResult(JsonResult):
                 + f"; {len(self.log)} iterations, {skipped} skipped after a failed solve")
 
 
+ROBUST_DEFAULTS = AmplitudeSettings(t_final=2.0, window=0.5, psi0=0.05, rtol=1e-7, atol=1e-9, measure="steady")
+"""The settings of `robust_minimise` where none are given (the None fields of a `RunSettings` take these)."""
+
+
 @model_keyword
 def robust_minimise(
     params: Parameters,
@@ -101,10 +106,10 @@ def robust_minimise(
         `RobustResult`.
     """
     model = default_model(model)
-    from ..simulation._gradients import AmplitudeSettings, _batch_values_and_grads, _stack_runways, amplitude_gradients
+    from ..simulation._gradients import _batch_values_and_grads, _stack_runways, amplitude_gradients
+    from ..simulation._settings import AmplitudeSettings
 
-    settings = AmplitudeSettings(t_final=2.0, window=0.5, psi0=0.05, rtol=1e-7, atol=1e-9,
-                                 measure="steady") if settings is None else AmplitudeSettings.of(settings)
+    settings = AmplitudeSettings.of(settings, base=ROBUST_DEFAULTS)
     keys = tuple(bounds)
     for k in keys:
         params.check_key(k)

@@ -37,7 +37,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _interrupts
-from .._checks import check_arg, check_tolerances
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
@@ -45,9 +44,9 @@ from ..models import NLG5, GearModel
 from ..models._convention import model_and_params
 from ..models._params import Parameters
 from ..models._runway import FlatRunway, Runway
-from ._metrics import smooth_amplitude, steady_amplitude, window_grid
-from ._settings import RunSettings
-from ._solve import default_max_steps, solve
+from ._metrics import smooth_amplitude, steady_amplitude
+from ._settings import AmplitudeSettings, RunSettings
+from ._solve import solve
 
 __all__ = [
     "AmplitudeSettings",
@@ -59,65 +58,9 @@ __all__ = [
 ]
 
 MODES = ("forward", "reverse")
-MEASURES = ("smooth", "steady")
 
 STIFFNESS_DAMPING = ("K_psi", "C_psi", "K_s", "C_s", "K_delta", "C_delta", "K_t", "C_t")
 """The stiffness and damping parameters of the `nlg5` gear."""
-
-
-@dataclasses.dataclass(frozen=True)
-class AmplitudeSettings(RunSettings):
-    """`RunSettings` of one amplitude measurement, with its defaults filled in (static: a change recompiles).
-
-    `amplitude` and `amplitude_gradients` take any `RunSettings`; its None fields get the defaults
-    below (tighter tolerances than a sweep's: gradients need them).
-
-    Attributes:
-        t_final: length of the run, s.
-        window: final window over which the amplitude is taken, s.
-        dt_sample: spacing of the samples in the window, s.
-        measure: "smooth" (sqrt(2) RMS) or "steady" (peak with parabolic refinement).
-        psi0: initial displacement of the shimmy angle, rad.
-        rtol, atol: tolerances of the Dopri5 PID controller.
-        max_steps: solver step limit (None: `default_max_steps(t_final, rtol)`).
-    """
-
-    t_final: float = 3.0
-    window: float = 1.0
-    dt_sample: float = 5e-4
-    psi0: float = 1e-3
-    rtol: float = 1e-8
-    atol: float = 1e-10
-    max_steps: int | None = None
-    measure: str = "smooth"
-
-    @classmethod
-    def of(cls, settings: RunSettings | None) -> AmplitudeSettings:
-        """`settings` as `AmplitudeSettings`: its None fields (or all, for None) with the defaults above."""
-        if isinstance(settings, cls):
-            return settings
-        if settings is not None and not isinstance(settings, RunSettings):
-            raise ArgumentError("settings", type(settings).__name__, "a RunSettings or AmplitudeSettings (or None)")
-        given = {} if settings is None else {k: v for k, v in dataclasses.asdict(settings).items() if v is not None}
-        return cls(**given)
-
-    def __post_init__(self):
-        if self.measure not in MEASURES:
-            raise ArgumentError("measure", self.measure, " or ".join(MEASURES))
-        window_grid(self.t_final, self.window, self.dt_sample)  # checks the three times
-        check_arg("psi0", self.psi0, "real", "rad")
-        check_tolerances(self.rtol, self.atol)
-        if self.max_steps is not None and (int(self.max_steps) != self.max_steps or self.max_steps < 1):
-            raise ArgumentError("max_steps", self.max_steps, "an integer >= 1")
-
-    @property
-    def save_times(self) -> np.ndarray:
-        """0 followed by the window's sample grid, s."""
-        return np.concatenate([[0.0], window_grid(self.t_final, self.window, self.dt_sample)])
-
-    @property
-    def steps(self) -> int:
-        return default_max_steps(self.t_final, self.rtol) if self.max_steps is None else int(self.max_steps)
 
 
 def _amplitude_core(model, params, V, runway, settings: AmplitudeSettings, adjoint):

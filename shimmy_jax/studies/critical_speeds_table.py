@@ -52,7 +52,7 @@ def run(out: Path, quick: bool = False) -> StudyResult:
             p = base.replace(M_s=m).with_load_rule()
             rep = critical_speeds(p, 0.5, 90.0, model=model).report()
             loc = root_locus(p, np.linspace(0.5, 90.0, 90), model=model)
-            names = loc["mode_names"]
+            names = loc.mode_names
             tors = np.array([names[d] == "torsion" for d in loc.dominant.ravel()]).reshape(loc.dominant.shape)
             re = np.where(tors, loc.eigenvalues.real, -np.inf)
             tors_max = float(np.max(re))

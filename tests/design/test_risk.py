@@ -407,16 +407,22 @@ d = parse_uncertain(["C_psi=uniform:5:40", "M_s=uniform:600:1100"], sj.NLG5Param
 speeds = np.linspace(5.0, 60.0, 12)
 out = {}
 for n in (3, 1):  # 3 devices: 100-sample chunks padded to a whole number of sets per device
-    r = risk(sj.NLG5(), cal, d, speeds, samples=250, chunk_size=100, load_rule=True, progress=False,
-             devices=jax.devices()[:n], out_dir=sys.argv[2] if n == 3 else None)
+    r = risk(
+        cal, d, speeds, samples=250, chunk_size=100, load_rule=True, progress=False, devices=jax.devices()[:n],
+        out_dir=sys.argv[2] if n == 3 else None, model=sj.NLG5(),
+    )
     out[f"counts-{n}"], out[f"drivers-{n}"] = r.unstable_counts, np.array(list(r.drivers.values()))
-again = risk(sj.NLG5(), cal, d, speeds, samples=250, chunk_size=100, load_rule=True, progress=False,
-             devices=jax.devices()[:2], out_dir=sys.argv[2])
+again = risk(
+    cal, d, speeds, samples=250, chunk_size=100, load_rule=True, progress=False, devices=jax.devices()[:2],
+    out_dir=sys.argv[2], model=sj.NLG5(),
+)
 out["reused"] = np.array([again.chunks_computed, again.chunks_reused])
 for n in (2, 1):
-    r = risk(sj.NLG5(), cal, parse_uncertain(["C_psi=uniform:5:40"], sj.NLG5Params), [10.0, 25.0], samples=6,
-             chunk_size=6, measure="amplitude", limit=0.01, sweep_options=dict(t_final=0.6, window=0.2),
-             progress=False, devices=jax.devices()[:n])
+    r = risk(
+        cal, parse_uncertain(["C_psi=uniform:5:40"], sj.NLG5Params), [10.0, 25.0], samples=6, chunk_size=6,
+        measure="amplitude", limit=0.01, sweep_options=dict(t_final=0.6, window=0.2), progress=False,
+        devices=jax.devices()[:n], model=sj.NLG5(),
+    )
     out[f"amplitude-{n}"] = r.unstable_counts
 np.savez(sys.argv[1], **out)
 """

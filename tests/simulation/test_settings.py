@@ -58,3 +58,19 @@ def test_rollout_takes_settings_as_its_keywords(standard_params):
     by_settings = sj.rollout(standard_params, profile, settings=SETTINGS)
     np.testing.assert_array_equal(by_settings.max_amplitude_rad, by_keywords.max_amplitude_rad)
     np.testing.assert_array_equal(by_settings.ys, by_keywords.ys)
+
+
+def test_amplitude_settings_keep_their_fields_and_fill_run_settings():
+    assert sj.AmplitudeSettings(3.0, 1.0, 5e-4, "steady").measure == "steady"  # the positional order of before
+    robust = sj.AmplitudeSettings(t_final=2.0, window=0.5, measure="steady", psi0=0.05)
+    filled = sj.AmplitudeSettings.of(sj.RunSettings(t_final=1.0, dt_save=0.1), base=robust)
+    assert filled == robust.__class__(t_final=1.0, window=0.5, measure="steady", psi0=0.05)
+    with pytest.raises(sj.ArgumentError, match="psi0"):
+        sj.AmplitudeSettings.of(sj.RunSettings(psi0=np.array([0.01, 0.02])))
+
+
+def test_risk_takes_run_settings_in_its_sweep_options(standard_params):
+    from shimmy_jax.design._risk import _check_measure
+
+    options = _check_measure("amplitude", 0.01, {"settings": sj.RunSettings(t_final=0.6, window=0.2), "rtol": 1e-7})
+    assert options == {"t_final": 0.6, "window": 0.2, "rtol": 1e-7}
