@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import enum
-import math
 from typing import Any
 
 import numpy as np
@@ -39,15 +38,12 @@ def plain(value: Any) -> Any:
         return [plain(v) for v in value]
     array = np.asarray(value)
     if array.dtype == object:
-        return [plain(v) for v in array.tolist()]
-    if array.ndim:
-        return [plain(v) for v in array]
-    item = array.item()
-    if isinstance(item, complex):
-        return [plain(item.real), plain(item.imag)]
-    if isinstance(item, float) and not math.isfinite(item):
-        return None
-    return item
+        return value if array.ndim == 0 else [plain(v) for v in array.tolist()]
+    if array.dtype.kind == "c":  # [re, im] as a last axis
+        array = np.stack([array.real, array.imag], axis=-1)
+    if array.dtype.kind == "f" and not np.isfinite(array).all():
+        return np.where(np.isfinite(array), array, None).tolist()  # object array: None where not finite
+    return array.tolist()
 
 
 class JsonResult:

@@ -21,7 +21,8 @@ from .. import _interrupts
 from .._checks import check_arg
 from .._errors import ArgumentError
 from .._json import plain
-from ..models import NLG5, GearModel
+from ..models import GearModel
+from ..models._convention import default_model
 from ..models._params import Parameters
 from ..models._runway import FlatRunway
 from ._shooting import CYCLE_ATOL, CYCLE_RTOL, _make_cycle, _residual, cycle_guess_from_simulation, find_cycle
@@ -200,7 +201,7 @@ def continue_cycles(
         back in the parameter: the edges of bistable bands, where a stable and an unstable cycle
         meet) are in `folds`; `segments()` gives the stable and unstable stretches.
     """
-    model = NLG5() if model is None else model
+    model = default_model(model)
     params = model.Params.defaults() if params is None else params
     if parameter != "speed":
         model.Params.check_key(parameter)

@@ -11,7 +11,8 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from ..models import NLG5, GearModel
+from ..models import GearModel
+from ..models._convention import default_model
 from ..models._params import Parameters
 from ..models._runway import FlatRunway
 from ._shooting import CYCLE_ATOL, CYCLE_RTOL, Cycle, _amplitudes, _newton, _residual
@@ -99,7 +100,7 @@ def cycle_amplitude(params: Parameters, V, guess, *, model: GearModel | None = N
     Returns:
         Scalar JAX array.
     """
-    model = NLG5() if model is None else model
+    model = default_model(model)
     if isinstance(guess, Cycle):
         y0, T = guess.y0, guess.period_s
     else:

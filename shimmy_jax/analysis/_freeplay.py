@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 from ..models import GearModel
@@ -66,7 +64,7 @@ def freeplay_linearisations(
 
     def part(p):
         rep = critical_speeds(p, v_min, v_max, n_grid=n_grid, model=model).report()
-        return {**json.loads(rep.to_json()), "verdict": rep.verdict()}
+        return {**rep.to_json_dict(), "verdict": rep.verdict()}
 
     return {
         "half_gap_rad": b,

@@ -29,7 +29,8 @@ from .. import _interrupts
 from .._checks import check_arg, check_speed, check_tolerances
 from .._errors import ArgumentError
 from .._json import plain
-from ..models import NLG5, GearModel
+from ..models import GearModel
+from ..models._convention import default_model
 from ..models._params import Parameters
 from ..models._runway import FlatRunway
 from ..simulation._simulate import simulate
@@ -74,7 +75,7 @@ class Cycle(NamedTuple):
 
     def to_json_dict(self) -> dict:
         """Every field as plain JSON values: arrays as lists, NaN as None, complex as [re, im]."""
-        return {k: plain(v) for k, v in zip(self._fields, self)}
+        return plain(self._asdict())
 
 
 # ----- the flow and the shooting map -------------------------------------------------------------
@@ -171,7 +172,7 @@ def cycle_guess_from_simulation(params, V, *, model=None, t_settle=3.0, psi0=0.0
         ArgumentError: when the run shows no sustained oscillation (it decays, fails, or
             never oscillates).
     """
-    model = NLG5() if model is None else model
+    model = default_model(model)
     y_start = None
     for _ in range(max_restarts + 1):
         run = simulate(params, V, model=model, t_final=t_settle, dt_save=2e-4, psi0=psi0, y0=y_start,
@@ -199,7 +200,7 @@ def cycle_guess_from_simulation(params, V, *, model=None, t_settle=3.0, psi0=0.0
 
 
 def _checked(model, params, V, rtol, atol):
-    model = NLG5() if model is None else model
+    model = default_model(model)
     params = model.Params.defaults() if params is None else params
     if not isinstance(params, Parameters) or params.batch_shape != ():
         raise ArgumentError("params", params, "a single parameter set")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import os
 import sys
 import tempfile
@@ -15,11 +14,12 @@ from pathlib import Path
 import numpy as np
 
 from .._errors import ArgumentError, ParameterError
+from .._json import plain
 from ..simulation._memory import memory_limit_bytes
 
 __all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax",
            "load_model_and_params", "prepare_out", "atomic_path", "write_text", "dumps_json", "write_json",
-           "finite_or_none", "check_memory", "translate_errors", "one_cpu_device"]
+           "check_memory", "translate_errors", "one_cpu_device"]
 
 
 # ----- shared options ----------------------------------------------------------------------
@@ -274,31 +274,30 @@ def write_text(path, text: str) -> Path:
 
 
 # ----- strict JSON -------------------------------------------------------------------------
-def finite_or_none(obj):
-    """`obj` with every NaN or infinite float turned into None (NumPy values into Python ones)."""
-    if isinstance(obj, dict):
-        return {k: finite_or_none(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [finite_or_none(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return finite_or_none(obj.tolist())
-    if isinstance(obj, (np.bool_, bool)):
-        return bool(obj)
-    if isinstance(obj, np.integer):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        f = float(obj)
-        return f if math.isfinite(f) else None
-    return obj
-
-
 def dumps_json(obj, **kw) -> str:
     """Strict JSON (RFC 8259): NaN and infinities become null, never `NaN` or `Infinity`.
 
     Every JSON the command line prints or writes goes through here; where a value is null
     the object's status or message says why (a failed solve, no crossing, ...).
     """
-    return json.dumps(finite_or_none(obj), allow_nan=False, **kw)
+    return json.dumps(plain(obj), allow_nan=False, **kw)
+
+
+def finish_tuning(args, result, out, obj: dict, *, wrote_inline: bool = False) -> int:
+    """The end of every `tune-damper` objective: `obj` as JSON with --json, else the summary and where the
+    files went; exit status 1, with the reason on stderr, for a design that did not converge."""
+    if args.json:
+        print(dumps_json(obj))
+    elif wrote_inline:
+        print(result.summary() + (f"; wrote {out}/" if out is not None else ""))
+    else:
+        print(result.summary())
+        if out is not None:
+            print(f"wrote {out}/")
+    if not result.converged:
+        print(f"shimmy-jax tune-damper: {result.message}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def write_json(path, obj) -> Path:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import sys
 
 import numpy as np
@@ -14,6 +13,7 @@ from ._common import (
     add_out_options,
     atomic_path,
     dumps_json,
+    finish_tuning,
     load_model_and_params,
     prepare_out,
     translate_errors,
@@ -173,14 +173,7 @@ def _cmd_tune_risk(args, model, params) -> int:
                                                    surrogate_log=r.surrogate_log,
                                                    evaluations=[list(e) for e in r.evaluations]))
         write_text(out / "tuned_params.toml", r.params.to_toml())
-    if args.json:
-        print(dumps_json(data))
-    else:
-        print(r.summary() + (f"; wrote {out}/" if out is not None else ""))
-    if not r.converged:
-        print(f"shimmy-jax tune-damper: {r.message}", file=sys.stderr)
-        return 1
-    return 0
+    return finish_tuning(args, r, out, data, wrote_inline=True)
 
 
 def _cmd_tune(args) -> int:
@@ -240,21 +233,12 @@ def _cmd_tune(args) -> int:
             for e in r.log:
                 fh.write(f"{e['iteration']},{e['objective']!r},{e['soft_max_real_part']!r},{e['C_psi']!r},"
                          f"{e['K_psi']!r},{int(e['skipped'])}\n")
-        meta = json.loads(r.to_json())
+        meta = r.to_json_dict()
         meta.update(message=r.message, worst_speed_mps=r.worst_speed_mps, worst_load_n=r.worst_load_n,
                     margin=r.margin, bisection=[list(b) for b in r.bisection])
         write_json(out / "tuning.json", meta)
         write_text(out / "tuned_params.toml", r.params.to_toml())
-    if args.json:
-        print(dumps_json(json.loads(r.to_json())))
-    else:
-        print(r.summary())
-        if out is not None:
-            print(f"wrote {out}/")
-    if not r.converged:
-        print(f"shimmy-jax tune-damper: {r.message}", file=sys.stderr)
-        return 1
-    return 0
+    return finish_tuning(args, r, out, r.to_json_dict())
 
 
 # ----- calibrate ------------------------------------------------------------------------------------
@@ -279,10 +263,10 @@ def _cmd_calibrate(args) -> int:
         max_steps=args.max_steps, model=model,
     )
     if out is not None:
-        write_json(out / "calibration.json", json.loads(r.to_json()))
+        write_json(out / "calibration.json", r.to_json_dict())
         write_text(out / "calibrated_params.toml", r.params.to_toml())
     if args.json:
-        print(dumps_json(json.loads(r.to_json())))
+        print(dumps_json(r.to_json_dict()))
     else:
         print(f"calibration of {', '.join(free)} against {targets}:")
         print(r.table())

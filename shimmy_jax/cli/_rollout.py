@@ -12,6 +12,7 @@ from ._common import (
     add_out_options,
     atomic_path,
     dumps_json,
+    finish_tuning,
     load_model_and_params,
     one_cpu_device,
     prepare_out,
@@ -275,13 +276,4 @@ def cmd_tune_rollout(args) -> int:
     if out is not None:
         write_json(out / "tuning_rollout.json", dict(data, message=r.message, bracket=list(r.bracket), log=r.log))
         write_text(out / "tuned_params.toml", r.params.to_toml())
-    if args.json:
-        sys.stdout.write(dumps_json(data) + "\n")
-    else:
-        print(r.summary())
-        if out is not None:
-            print(f"wrote {out}/")
-    if not r.converged:
-        print(f"shimmy-jax tune-damper: {r.message}", file=sys.stderr)
-        return 1
-    return 0
+    return finish_tuning(args, r, out, data)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import json
 import sys
 
 import numpy as np
@@ -104,7 +103,7 @@ def _cmd_stability(args) -> int:
     sens_json = [{"speed_mps": c["speed_mps"], "dV_dp": d} for c, d in zip(report.crossings, sens)]
     freeplay = st.freeplay_linearisations(params, v_min, v_max, n_grid=n_grid, model=model)
     if args.json:
-        obj = json.loads(report.to_json())
+        obj = report.to_json_dict()
         if args.sensitivities:
             obj["sensitivities"] = sens_json
         if freeplay is not None:
@@ -124,7 +123,7 @@ def _cmd_stability(args) -> int:
     if out is not None:
         from ..plot._stability import plot_root_locus, plot_stability_map, save_figure
 
-        obj = json.loads(report.to_json())
+        obj = report.to_json_dict()
         obj.update({"model": model.name, "variant": getattr(model, "variant", ""), "v_min_mps": v_min,
                     "v_max_mps": v_max, "n_grid": n_grid, "verdict": report.verdict()})
         if args.sensitivities:

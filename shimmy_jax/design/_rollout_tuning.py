@@ -22,7 +22,8 @@ from .._checks import check_arg
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
-from ..models import NLG5, GearModel
+from ..models import GearModel
+from ..models._convention import default_model
 from ..models._params import Parameters
 from ..simulation._rollout_checks import ONE_CHUNK, check_rollout_args
 from ..simulation._rollout_core import _batched_profile, _lane_runways, peak_amplitude, rollout_core
@@ -191,7 +192,7 @@ def tune_damper_rollout(params: Parameters | None = None, profile: SpeedProfile 
     Raises:
         ArgumentError: naming the argument, the value and the accepted range.
     """
-    model = NLG5() if model is None else model
+    model = default_model(model)
     params = model.Params.defaults() if params is None else params
     if "C_psi" not in params.keys():
         raise ArgumentError("model", model.name, "a model with a parameter C_psi")

@@ -40,8 +40,8 @@ from .. import _interrupts
 from .._errors import ArgumentError
 from .._jit import compiled_for
 from .._json import JsonResult
-from ..models import NLG5, GearModel
-from ..models._convention import model_and_params
+from ..models import GearModel
+from ..models._convention import default_model, model_and_params
 from ..models._params import Parameters
 from ..models._runway import FlatRunway, Runway
 from ._metrics import smooth_amplitude, steady_amplitude
@@ -132,7 +132,7 @@ def amplitude(params: Parameters | None = None, V: float = 30.0, *, model: GearM
     Returns:
         Scalar JAX array: the amplitude of the model's angle, rad.
     """
-    model = NLG5() if model is None else model
+    model = default_model(model)
     params = model.Params.defaults() if params is None else params
     runway = FlatRunway() if runway is None else runway
     settings = AmplitudeSettings.of(settings)
@@ -240,7 +240,7 @@ def amplitude_gradients(params: Parameters | None = None, speeds=(30.0,), *, mod
     Raises:
         ArgumentError, ParameterError: for bad speeds, keys, mode or settings.
     """
-    model = NLG5() if model is None else model
+    model = default_model(model)
     params = _check_single(model, params)
     if mode not in MODES:
         raise ArgumentError("mode", mode, " or ".join(MODES))

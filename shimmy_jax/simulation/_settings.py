@@ -17,7 +17,7 @@ import numpy as np
 
 from .._checks import check_arg, check_tolerances
 from .._errors import ArgumentError
-from .._json import plain
+from .._json import JsonResult
 from ._metrics import window_grid
 from ._solve import default_max_steps
 
@@ -28,7 +28,7 @@ MEASURES = ("smooth", "steady")
 
 
 @dataclasses.dataclass(frozen=True)
-class RunSettings:
+class RunSettings(JsonResult):
     """How a run is solved and measured. Every field None means "the entry point's default".
 
     Each entry point checks the fields it uses, with the same messages as its keyword arguments,
@@ -65,13 +65,9 @@ class RunSettings:
         """A copy with some fields changed."""
         return dataclasses.replace(self, **changes)
 
-    def to_json_dict(self) -> dict:
-        """The fields as plain JSON values, None where the entry point's default applies."""
-        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
-
 
 @dataclasses.dataclass(frozen=True)
-class AmplitudeSettings:
+class AmplitudeSettings(JsonResult):
     """How one amplitude is measured, every value filled in (static in the gradients: a change recompiles).
 
     `amplitude` and `amplitude_gradients` also take a `RunSettings`, whose None fields get the
@@ -132,9 +128,6 @@ class AmplitudeSettings:
     def steps(self) -> int:
         return default_max_steps(self.t_final, self.rtol) if self.max_steps is None else int(self.max_steps)
 
-    def to_json_dict(self) -> dict:
-        """The fields as plain JSON values."""
-        return {f.name: plain(getattr(self, f.name)) for f in dataclasses.fields(self)}
 
 
 def resolve_settings(settings: RunSettings | None, defaults: dict, **given) -> tuple:

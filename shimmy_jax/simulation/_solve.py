@@ -122,7 +122,7 @@ class SolveOutput(NamedTuple):
 
     def to_json_dict(self) -> dict:
         """Every field as plain JSON values: arrays as lists, NaN as None, complex as [re, im]."""
-        return {k: plain(v) for k, v in zip(self._fields, self)}
+        return plain(self._asdict())
 
 
 def _status_code(result, ys) -> Int[Array, ""]:

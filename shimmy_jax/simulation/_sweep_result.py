@@ -3,13 +3,13 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 import warnings
 
 import numpy as np
 
 from .._checks import check_arg
 from .._errors import ArgumentError
+from .._json import plain
 from ._solve import STATUS_NAMES
 
 __all__ = ["SweepResult"]
@@ -77,7 +77,7 @@ class SweepResult:
         amp = np.where(np.isfinite(self.amplitude_rad), self.amplitude_rad, np.nan)
         return {
             "speeds_mps": self.speeds_mps.tolist(),
-            "amplitude_rad": _nan_to_none(amp.tolist()),
+            "amplitude_rad": plain(amp),
             "status": self.status_names.tolist(),
             "timing": {"compile_s": self.compile_s, "run_s": self.run_s},
             "steps": {"mean": float(np.mean(self.num_steps)), "max": int(np.max(self.num_steps))},
@@ -119,9 +119,3 @@ class SweepResult:
                 f"{' x ' + 'x'.join(map(str, sets)) + ' parameter sets' if sets else ''}), "
                 f"{n_fail} failed; {band_txt}; steps mean {np.mean(self.num_steps):.0f} max "
                 f"{np.max(self.num_steps)}; compile {self.compile_s:.3g} s, run {self.run_s:.3g} s")
-
-
-def _nan_to_none(obj):
-    if isinstance(obj, list):
-        return [_nan_to_none(o) for o in obj]
-    return None if isinstance(obj, float) and not math.isfinite(obj) else obj
