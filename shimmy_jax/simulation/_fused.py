@@ -40,7 +40,7 @@ import numpy as np
 from ._metrics import parabolic_peak
 from ._solve import Status
 
-__all__ = ["Carry", "init", "segment", "pending", "finish", "t1_floor", "TABLEAU", "STATUS_RUNNING"]
+__all__ = ["Carry", "init", "segment", "pending", "busy", "finish", "t1_floor", "TABLEAU", "STATUS_RUNNING"]
 
 # ----- Diffrax's Dopri5 and its default controller ------------------------------------------------
 TABLEAU = diffrax.Dopri5.tableau
@@ -124,6 +124,11 @@ def pending(c: Carry, ts, n):
     return useful & (c.sample < n) & (ts[jnp.minimum(c.sample, n - 1)] <= c.seg_t1)
 
 
+def busy(c: Carry, ts, n):
+    """Lanes that still step or still have window samples to take: the loop runs while any is."""
+    return (c.status == STATUS_RUNNING) | pending(c, ts, n)
+
+
 def _take_sample(c: Carry, ts, n, eq) -> Carry:
     """Takes the next window sample from the last accepted step's dense output, where it covers it.
 
@@ -153,6 +158,60 @@ def _take_sample(c: Carry, ts, n, eq) -> Carry:
     )
 
 
+def _stages(field, t0, tn, y0, f0):
+    """One Dopri5 step of every lane from (t0, y0) to tn: the stages h k_i, the solution y1 and f(tn, y1)."""
+    h = tn - t0
+    ks = [h * f0]
+    for i in range(1, _N_STAGES):
+        yi = y0
+        for a, kj in zip(_A[i - 1], ks):
+            if a != 0.0:
+                yi = yi + a * kj
+        last = i == _N_STAGES - 1  # first same as last: the last stage sits at the new solution
+        fi = field(tn if last else t0 + _C[i - 1] * h, yi)
+        ks.append(h * fi)
+    return ks, yi, fi
+
+
+def _error_norm(y0, y1, ks, rtol, atol):
+    """Each lane's scaled error RMS(err / (atol + rtol max(|y0|, |y1|))); +inf where it is NaN.
+
+    Diffrax replaces a NaN error component by +inf and scales a NaN candidate by y0, so a trial
+    step with a NaN anywhere is rejected and shrunk by `factormin`. A NaN in any stage reaches
+    this lane's norm, so testing the norm (one value per lane) rejects the same steps as testing
+    every component of the (n_states, lanes) arrays, at a fraction of the cost
+    (docs/performance.md, the ablation of the loop body).
+    """
+    y_err = sum(b * k for b, k in zip(_B_ERR, ks) if b != 0.0)
+    err = _rms(y_err / (atol + jnp.maximum(jnp.abs(y0), jnp.abs(y1)) * rtol))
+    return jnp.where(jnp.isnan(err), jnp.inf, err)
+
+
+def _next_step(err, t0, tn, t1, t1_floor):
+    """PIDController's decision: keep the step or not, and the next step's interval (tprev, tnext)."""
+    keep = err < 1
+    inv = 1 / err
+    factor = jnp.clip(_SAFETY * inv**_EXPONENT, jnp.where(keep, 1.0, _FACTORMIN),
+                      jnp.where(keep, _FACTORMAX, _SAFETY))
+    dt = (tn - t0) * factor
+    next_t0 = jnp.where(keep, tn, t0)
+    tprev = jnp.minimum(next_t0, t1)
+    next_t1 = next_t0 + dt
+    tnext = jnp.where(next_t1 > t1_floor, jnp.where(keep, t1, tprev + 0.5 * (t1 - tprev)), next_t1)
+    return keep, tprev, tnext
+
+
+def _dense_coeffs(ks, y0, y1, angle: int):
+    """The angle's quartic dense output over the step (diffrax's FourthOrderPolynomialInterpolation)."""
+    ka = [k[angle] for k in ks]
+    ya0, ya1 = y0[angle], y1[angle]
+    ymid = ya0 + sum(cm * k for cm, k in zip(_C_MID, ka) if cm != 0.0)
+    fa0, fa1 = ka[0], ka[-1]
+    return jnp.stack([2 * (fa1 - fa0) - 8 * (ya1 + ya0) + 16 * ymid,
+                      5 * fa0 - 3 * fa1 + 18 * ya0 + 14 * ya1 - 32 * ymid,
+                      fa1 - 4 * fa0 - 11 * ya0 - 5 * ya1 + 16 * ymid, fa0, ya0])
+
+
 def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq, angle: int, rtol, atol, max_steps,
             max_iters) -> Carry:
     """Runs at most `max_iters` loop iterations (one Dopri5 step in every running lane each).
@@ -171,7 +230,7 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq,
 
     def cond(state):
         c, it = state
-        return (it < max_iters) & jnp.any((c.status == STATUS_RUNNING) | pending(c, ts, n_samples))
+        return (it < max_iters) & jnp.any(busy(c, ts, n_samples))
 
     def body(state):
         c, it = state
@@ -179,41 +238,11 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq,
         # A lane steps on once its last step's samples are all taken.
         running = (c.status == STATUS_RUNNING) & ~pending(c, ts, n_samples)
         t0, tn, y0 = c.tprev, c.tnext, c.y
-        h = tn - t0
-        ks = [h * c.f]
-        for i in range(1, _N_STAGES):
-            yi = y0
-            for a, kj in zip(_A[i - 1], ks):
-                if a != 0.0:
-                    yi = yi + a * kj
-            last = i == _N_STAGES - 1  # first same as last: the last stage sits at the new solution
-            fi = field(tn if last else t0 + _C[i - 1] * h, yi)
-            ks.append(h * fi)
-        y1, f1 = yi, fi
-        y_err = sum(b * k for b, k in zip(_B_ERR, ks) if b != 0.0)
-        y_err = jnp.where(jnp.isnan(y_err), jnp.inf, y_err)
-        nan1 = jnp.any(jnp.isnan(y1), axis=0)
-        y1_scale = jnp.where(nan1, y0, y1)
-        err = _rms(y_err / (atol + jnp.maximum(jnp.abs(y0), jnp.abs(y1_scale)) * rtol))
-        keep = err < 1
-        inv = 1 / err
-        factor = jnp.clip(_SAFETY * inv**_EXPONENT, jnp.where(keep, 1.0, _FACTORMIN),
-                          jnp.where(keep, _FACTORMAX, _SAFETY))
-        dt = h * factor
-        next_t0 = jnp.where(keep, tn, t0)
-        tprev = jnp.minimum(next_t0, t1)
-        next_t1 = next_t0 + dt
-        tnext = jnp.where(next_t1 > t1_floor, jnp.where(keep, t1, tprev + 0.5 * (t1 - tprev)), next_t1)
-
+        ks, y1, f1 = _stages(field, t0, tn, y0, c.f)
+        err = _error_norm(y0, y1, ks, rtol, atol)
+        keep, tprev, tnext = _next_step(err, t0, tn, t1, t1_floor)
         accepted = running & keep
-        # The angle's quartic dense output over [t0, tn] (diffrax's FourthOrderPolynomialInterpolation).
-        ka = [k[angle] for k in ks]
-        ya0, ya1 = y0[angle], y1[angle]
-        ymid = ya0 + sum(cm * k for cm, k in zip(_C_MID, ka) if cm != 0.0)
-        fa0, fa1 = ka[0], ka[-1]
-        coeffs = jnp.stack([2 * (fa1 - fa0) - 8 * (ya1 + ya0) + 16 * ymid,
-                            5 * fa0 - 3 * fa1 + 18 * ya0 + 14 * ya1 - 32 * ymid,
-                            fa1 - 4 * fa0 - 11 * ya0 - 5 * ya1 + 16 * ymid, fa0, ya0])
+        coeffs = _dense_coeffs(ks, y0, y1, angle)
 
         steps = c.steps + running.astype(jnp.int32)
         y = jnp.where(accepted, y1, y0)

@@ -106,8 +106,7 @@ class FusedPlan:
         fresh = fresh._replace(status=jnp.where(active, fresh.status, _IDLE))
         carry = jax.tree_util.tree_map(lambda old, new: jnp.where(reset[0], new, old), carry, fresh)
         carry = _fused.segment(field, oob, carry, t1, t1f, ts, n_samples, eq, i, rtol, atol, max_steps, max_iters)
-        busy = (carry.status == _fused.STATUS_RUNNING) | _fused.pending(carry, ts, n_samples)
-        return carry, _fused.finish(carry, n_samples), (~jnp.any(busy))[None]
+        return carry, _fused.finish(carry, n_samples), (~jnp.any(_fused.busy(carry, ts, n_samples)))[None]
 
     def _specs(self, carry_shapes, runway, params):
         lane = PartitionSpec("lanes")

@@ -144,6 +144,36 @@ def test_fused_diverging_lane_reported_like_vmap():
     assert fused.amplitude_rad[0, 0, 0] == pytest.approx(ref.amplitude_rad[0, 0, 0], rel=AMP_RTOL)
 
 
+_NAN_LIMIT = 3e-3  # rad: 3 psi0
+
+
+class _NaNBeyond(sj.NLG5):
+    """The standard gear with a vector field that is NaN wherever |psi| > _NAN_LIMIT (not defined there)."""
+
+    def vector_field(self, t, y, args):
+        return jnp.where(jnp.abs(y[0]) > _NAN_LIMIT, jnp.nan, super().vector_field(t, y, args))
+
+
+def test_fused_rejects_and_shrinks_steps_into_nan_like_diffrax():
+    """A trial step whose stages meet NaN is rejected and shrunk (Diffrax: NaN error -> inf), per lane.
+
+    The lane in the shimmy band grows towards |psi| = 3 psi0, where the field is NaN: from then on
+    every step that reaches past it is rejected and shrunk, so the lane creeps up to the edge until
+    the step limit, as the Diffrax lane does (the same steps, time reached and status). The decaying
+    lane of the same block never meets the NaN region and finishes with Diffrax's amplitude."""
+    kw = dict(model=_NaNBeyond(), t_final=0.5, window=0.25, max_steps=6000, progress=False)
+    fused = sj.sweep(_nlg5_params(), [30.0, 70.0], strategy="fused", **kw)
+    ref = sj.sweep(_nlg5_params(), [30.0, 70.0], strategy="vmap", **kw)
+    for res in (fused, ref):
+        assert list(res.status_names[:, 0]) == ["max_steps", "ok"]
+    np.testing.assert_array_equal(fused.num_steps, ref.num_steps)
+    stuck = fused.t_end_s[0, 0]
+    assert 0.1 < stuck < 0.45 and stuck == pytest.approx(ref.t_end_s[0, 0], rel=1e-9)
+    assert fused.num_rejected[0, 0] > 100  # the edge was met: many rejected steps
+    assert abs(int(fused.num_rejected[0, 0]) - int(ref.num_rejected[0, 0])) <= STEP_RTOL * fused.num_steps[0, 0]
+    assert fused.amplitude_rad[1, 0] == pytest.approx(ref.amplitude_rad[1, 0], rel=AMP_RTOL)
+
+
 def test_fused_step_limit_reported_for_every_lane():
     """max_steps=50 stops every lane after exactly 50 steps, as "max_steps", with NaN amplitudes."""
     _, params, speeds, t_final, *_ = CASES["nlg5"]
