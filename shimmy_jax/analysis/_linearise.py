@@ -89,10 +89,14 @@ def straight_running(params: Parameters, V, *, model: GearModel | None = None, m
 
     Returns:
         (y_eq, ok): the equilibrium state, shape (n_states,), and whether Newton
-        converged (where it did not, `y_eq` is the model's own guess).
+        converged (where it did not, `y_eq` is the model's own guess). A model whose
+        `equilibrium` is exact (`GearModel.equilibrium_is_exact`) needs no Newton: its
+        equilibrium is returned as it is, ok where it is finite.
     """
     model = default_model(model)
     guess = jnp.asarray(model.equilibrium(params, V), jnp.float64)
+    if model.equilibrium_is_exact:
+        return guess, jnp.all(jnp.isfinite(guess))
 
     def fn(y, args):
         p, v = args

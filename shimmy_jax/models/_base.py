@@ -53,6 +53,13 @@ class GearModel(eqx.Module):
         mode_names: name of the vibration mode dominated by a state, by state
             name (e.g. {"psi": "torsion"}); a state not listed names its mode
             itself. Used by the stability analysis to label eigenvalues.
+        exact_equilibrium: True where `equilibrium` is the exact straight-running
+            state on a flat runway for every parameter set and speed (rhs = 0 there).
+            The stability analyses then take it as it is instead of refining it by
+            Newton (`straight_running`), which leaves a Newton solve out of every
+            stability kernel they compile. It holds for the class that declares it:
+            a subclass that defines any method of its own is refined by Newton
+            unless it declares `exact_equilibrium` itself (`equilibrium_is_exact`).
     """
 
     name: ClassVar[str] = ""
@@ -64,6 +71,7 @@ class GearModel(eqx.Module):
     speed_kind: ClassVar[str] = "nonnegative"
     max_speed: ClassVar[float] = MAX_SPEED
     mode_names: ClassVar[dict[str, str]] = {}
+    exact_equilibrium: ClassVar[bool] = False
 
     # ----- what a model must provide ---------------------------------------------------
     def vector_field(self, t, y: Float[Array, " state"], args) -> Float[Array, " state"]:
@@ -103,6 +111,18 @@ class GearModel(eqx.Module):
         return self
 
     # ----- shared behaviour ---------------------------------------------------------------
+    @property
+    def equilibrium_is_exact(self) -> bool:
+        """Whether this model's `equilibrium` is exact (`exact_equilibrium`, declared by this class or
+        by a base class of which this one changes no method)."""
+        for cls in type(self).__mro__:
+            if "exact_equilibrium" in cls.__dict__:
+                return bool(cls.exact_equilibrium)
+            if any(callable(v) or isinstance(v, property) for k, v in cls.__dict__.items()
+                   if not k.startswith("__")):
+                return False
+        return False
+
     def check_speed(self, V, name: str = "V"):
         """Checks forward speed(s) eagerly: `speed_kind` and V <= `max_speed` (300 m/s, see `MAX_SPEED`).
 

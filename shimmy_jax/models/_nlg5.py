@@ -213,6 +213,7 @@ class NLG5(GearModel):
     Params: ClassVar[type[Parameters]] = NLG5Params
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2, "delta": math.pi / 2}
+    exact_equilibrium: ClassVar[bool] = True  # straight running solves rhs = 0 exactly (tests/models)
     mode_names: ClassVar[dict[str, str]] = {
         "psi": "torsion", "delta": "bending", "x_t": "tire axial", "x_s": "strut axial", "lam": "tire lag",
     }

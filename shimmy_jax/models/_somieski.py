@@ -79,6 +79,7 @@ class Somieski(GearModel):
     Params: ClassVar[type[Parameters]] = SomieskiParams
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2}
+    exact_equilibrium: ClassVar[bool] = True  # straight running solves rhs = 0 exactly (tests/models)
     mode_names: ClassVar[dict[str, str]] = {"psi": "torsion", "lam": "tire lag"}
     speed_kind: ClassVar[str] = "positive"  # the kappa / V term
 

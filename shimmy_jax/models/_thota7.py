@@ -150,6 +150,7 @@ class Thota7(GearModel):
     Params: ClassVar[type[Parameters]] = Thota7Params
     angle: ClassVar[str] = "psi"
     bounds: ClassVar[dict[str, float]] = {"psi": math.pi / 2, "delta": math.pi / 2, "beta": _RAKE_LIMIT}
+    exact_equilibrium: ClassVar[bool] = True  # straight running solves rhs = 0 exactly (tests/models)
     mode_names: ClassVar[dict[str, str]] = {"psi": "torsion", "delta": "lateral bending", "beta": "fore-aft bending",
                                             "lam": "tire lag"}
     speed_kind: ClassVar[str] = "positive"  # the kappa cos(r_b) / V term

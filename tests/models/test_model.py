@@ -122,3 +122,55 @@ def test_table1_eigenvalues_at_20mps():
     for target in (-18.6 + 311.6j, -0.5 + 1800j):
         nearest = ev[np.argmin(np.abs(ev - target))]
         assert abs(nearest - target) / abs(target) < 1e-3, nearest
+
+
+# ----- the exact straight-running equilibrium ----------------------------------------------------
+_EXACT_MODELS = [sj.NLG5(), sj.NLG5(variant="printed"), sj.Somieski(), sj.Thota7()]
+
+
+@pytest.mark.parametrize("model", _EXACT_MODELS, ids=lambda m: f"{m.name}-{getattr(m, 'variant', '')}")
+def test_declared_exact_equilibrium_zeroes_the_vector_field(model):
+    """Every registered model declares `exact_equilibrium`: its `equilibrium` must zero rhs on a flat
+    runway for any parameter set, so that the stability analyses may skip the Newton refinement.
+    Checked on 40 random sets (every default scaled by 0.5-1.5, the real-gear keys of nlg5 switched
+    on in every other set) at three speeds, against SciPy's fsolve of the same rhs from that state."""
+    from scipy.optimize import fsolve
+
+    assert model.equilibrium_is_exact
+    rng = np.random.default_rng(7)
+    base = model.Params.defaults()
+    rhs_at = jax.jit(lambda y, p, v: model.rhs(0.0, y, p, v, sj.FlatRunway()))
+    for trial in range(40):
+        values = {}
+        for k in base.keys():
+            v = float(getattr(base, k))
+            values[k] = v * rng.uniform(0.5, 1.5) if v != 0 else (rng.uniform(0.0, 0.01) if trial % 2 else 0.0)
+        p = base.replace(**values)
+        for V in (1.0, 20.0, 80.0):
+            y = np.asarray(model.equilibrium(p, V))
+            r = np.asarray(rhs_at(y, p, V))
+            scale = np.max(np.abs(np.asarray(jax.jacfwd(lambda yy: rhs_at(yy, p, V))(y)))) + 1.0
+            assert np.max(np.abs(r)) <= 1e-13 * scale, (trial, V, r)
+            root = fsolve(lambda yy: np.asarray(rhs_at(yy, p, V)), y, xtol=1e-13)
+            np.testing.assert_allclose(root, y, atol=1e-12)
+
+
+class _Refined(sj.NLG5):
+    """nlg5 with a method of its own: no longer assumed exact, so refined by Newton."""
+
+    def vector_field(self, t, y, args):
+        return super().vector_field(t, y, args)
+
+
+def test_exact_equilibrium_gives_the_newton_result_and_subclasses_are_refined():
+    """`straight_running` of the exact model equals the Newton refinement of a subclass that defines a
+    method (and so is not assumed exact), bit for bit on nlg5, whose rhs vanishes exactly there."""
+    from shimmy_jax.analysis._linearise import straight_running
+
+    assert not _Refined().equilibrium_is_exact and sj.NLG5().equilibrium_is_exact
+    p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
+    for V in (5.0, 30.0):
+        y_exact, ok_exact = jax.jit(lambda q: straight_running(q, V, model=sj.NLG5()))(p)
+        y_newton, ok_newton = jax.jit(lambda q: straight_running(q, V, model=_Refined()))(p)
+        assert bool(ok_exact) and bool(ok_newton)
+        np.testing.assert_array_equal(np.asarray(y_exact), np.asarray(y_newton))
