@@ -6,6 +6,12 @@ executable on the jitted function, the arguments' tree structure (static fields 
 the shapes and dtypes of array leaves and the values of the other (static) leaves. `cached` is
 the same cache for programs with a key of their own (the sweep's chunk programs, keyed by their
 lane layout and devices), and `structure` the key of a pytree's structure and leaf shapes.
+
+Compile time is user time, so a batched kernel sees only a few fixed batch sizes: `in_buckets`
+cuts a batch into pieces of a kernel's largest bucket and pads the last (or only) piece with
+copies of its last entry to the smallest bucket that holds it, so that a command compiles each
+kernel once per model and bucket whatever the sizes of the batches it meets. Every entry is
+computed on its own (the kernels vmap over the batch), so padding changes no result.
 """
 
 from __future__ import annotations
@@ -15,7 +21,7 @@ import time
 import jax
 import numpy as np
 
-__all__ = ["cached", "compiled_for", "structure"]
+__all__ = ["bucket", "cached", "compiled_for", "in_buckets", "structure"]
 
 _CACHE: dict = {}
 
@@ -65,3 +71,38 @@ def compiled_for(fn, *args, **kwargs):
     except TypeError:  # an unhashable static leaf: compile without caching
         key = None
     return cached(key, lambda: fn.lower(*args, **kwargs).compile())
+
+
+def bucket(n: int, sizes: tuple[int, ...]) -> int:
+    """The smallest of `sizes` (increasing) that holds `n` entries, else the largest."""
+    for size in sizes:
+        if n <= size:
+            return size
+    return sizes[-1]
+
+
+def in_buckets(call, batched, sizes: tuple[int, ...]):
+    """`call(piece)` on pieces of a batch of fixed bucket sizes; the outputs joined and cut to the batch.
+
+    Args:
+        call: a function of one piece (a pytree like `batched`) returning a pytree of arrays whose
+            leading axis is the piece's.
+        batched: a pytree of arrays sharing a leading axis of n >= 1 entries.
+        sizes: the kernel's bucket sizes, increasing. A batch larger than the largest is cut into
+            pieces of the largest; the last piece, or a smaller batch, is padded with copies of its
+            last entry to the smallest size that holds it.
+
+    Returns:
+        `call`'s outputs as NumPy arrays with a leading axis of n.
+    """
+    n = int(np.shape(jax.tree_util.tree_leaves(batched)[0])[0])
+    step = bucket(n, sizes)
+    outs = []
+    for start in range(0, n, step):
+        stop = min(start + step, n)
+        sel = np.minimum(np.arange(start, start + bucket(stop - start, sizes)), stop - 1)
+        out = call(jax.tree_util.tree_map(lambda a, sel=sel: np.asarray(a)[sel], batched))
+        outs.append(jax.tree_util.tree_map(lambda x, m=stop - start: np.asarray(x)[:m], out))
+    if len(outs) == 1:
+        return outs[0]
+    return jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)

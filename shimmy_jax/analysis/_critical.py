@@ -22,7 +22,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import _interrupts
 from .._checks import check_arg
 from .._errors import ArgumentError
-from .._jit import compiled_for
+from .._jit import compiled_for, in_buckets
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
@@ -33,6 +33,18 @@ from ._sensitivity import _check_on_axis, _sensitivity_sets
 from ._stability_report import StabilityReport, _unstable_intervals
 
 __all__ = ["CriticalSpeeds", "critical_speeds"]
+
+
+SET_BUCKETS = (1, 64)
+"""Parameter sets per call of the critical-speed kernel: one set, or pieces of 64 (`_jit.in_buckets`)."""
+GRID_BUCKET = 256
+"""The search grid is padded (repeating its last speed) to a multiple of this many speeds."""
+
+
+def _padded_grid(grid: np.ndarray) -> np.ndarray:
+    """The grid with its last speed repeated up to a multiple of `GRID_BUCKET` (adds no sign change)."""
+    n = -(-grid.size // GRID_BUCKET) * GRID_BUCKET
+    return np.concatenate([grid, np.full(n - grid.size, grid[-1])])
 
 
 # ----- critical speeds: the jittable core -------------------------------------------------------
@@ -245,16 +257,24 @@ def critical_speeds(
     if not 1e-14 < xtol <= 1e-3:
         raise ArgumentError("xtol", xtol, "1e-14 < xtol <= 1e-3 (m/s)")
     flat, shape = _flatten_batch(params)
-    grid = jnp.linspace(lo, hi, int(n_grid))
+    grid = np.linspace(lo, hi, int(n_grid))
     # Bisection halves the bracket each step: 100 steps take any bracket below 1e5 m/s to
     # under 1e-25 m/s, so the limit is never what stops it (and one compilation serves every range).
     max_steps = 100
-    args = (model, flat, grid, int(max_crossings), xtol, max_steps)
-    compiled, compile_s = compiled_for(_critical_batch, *args)
-    t1 = time.perf_counter()
-    t0 = t1 - compile_s
-    c, f, d = _interrupts.call(compiled, *args)
+    compile_s = 0.0
+    t0 = time.perf_counter()
+
+    def solve(piece):
+        nonlocal compile_s
+        args = (model, piece, jnp.asarray(_padded_grid(grid)), int(max_crossings), xtol, max_steps)
+        compiled, seconds = compiled_for(_critical_batch, *args)
+        compile_s += seconds
+        return _interrupts.call(compiled, *args)
+
+    c, f, d = in_buckets(solve, flat, SET_BUCKETS)
+    c = c._replace(grid_abscissa=c.grid_abscissa[:, :grid.size])
     t2 = time.perf_counter()
+    t1 = t0 + compile_s
 
     def shaped(x):
         x = np.asarray(x)

@@ -32,13 +32,20 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..simulation._chunk_solve import _bucket
+from .._jit import in_buckets
 from ..simulation._devices import map_devices
 from ._linearise import _FLAT, straight_running
 
 __all__ = ["chebyshev_nodes", "barycentric_matrix", "hessenberg", "charpoly_hessenberg", "charpoly",
            "routh_hurwitz_stable", "unstable_grid"]
 
+SET_BUCKET = 1024
+"""Parameter sets per device and call of the Routh kernels: one compilation serves every batch size."""
+
+
+def set_buckets(devices) -> tuple[int]:
+    """Sets per `map_devices` call: `SET_BUCKET` for each device, so every device's share has one shape."""
+    return (SET_BUCKET * max(1, len(devices or ())),)
 AFFINE_RTOL = 1e-9
 """Relative tolerance (of max |J|) of the check that J(V) is affine in V."""
 
@@ -173,8 +180,8 @@ def _direct_core(model, params, speeds):
 def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.ndarray]:
     """Whether each set's straight run is unstable at each speed (max Re lambda > 0), without eigenvalues.
 
-    The batch is padded to a power of two of sets (at least 64) and the grid to a multiple of 16 speeds
-    (repeating the last), so that runs of similar sizes share one compiled program.
+    The sets are solved in pieces of `SET_BUCKET` per device (`_jit.in_buckets`) and the grid is padded to a
+    multiple of 16 speeds (repeating the last), so that runs of any size share one compiled program.
 
     Args:
         model: the gear model.
@@ -189,10 +196,6 @@ def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.n
         failed (such a set is counted unstable at every speed).
     """
     speeds = np.asarray(speeds, np.float64)
-    n_sets = int(np.shape(getattr(params, params.keys()[0]))[0])
-    n_pad = _bucket(n_sets, 64)
-    sel = np.concatenate([np.arange(n_sets), np.zeros(n_pad - n_sets, np.int64)])
-    padded = jax.tree_util.tree_map(lambda a: np.asarray(a)[sel], params)
     n_v = speeds.size
     grid = np.concatenate([speeds, np.full(-(-n_v // 16) * 16 - n_v, speeds[-1])])
     n = model.n_states
@@ -200,9 +203,11 @@ def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.n
     if hi > lo:
         nodes = chebyshev_nodes(lo, hi, n + 1)
         interp = barycentric_matrix(nodes, grid)
-        unstable, affine, ok = map_devices(lambda p, a, b: _affine_core(model, p, a, b), padded, nodes, interp,
-                                           devices=devices)
-        if bool(np.all(affine[:n_sets])):
-            return unstable[:n_sets, :n_v], ok[:n_sets]
-    unstable, ok = map_devices(lambda p, g: _direct_core(model, p, g), padded, grid, devices=devices)
-    return unstable[:n_sets, :n_v], ok[:n_sets]
+        unstable, affine, ok = in_buckets(
+            lambda piece: map_devices(lambda p, a, b: _affine_core(model, p, a, b), piece, nodes, interp,
+                                      devices=devices), params, set_buckets(devices))
+        if bool(np.all(affine)):
+            return unstable[:, :n_v], ok
+    unstable, ok = in_buckets(lambda piece: map_devices(lambda p, g: _direct_core(model, p, g), piece, grid,
+                                                        devices=devices), params, set_buckets(devices))
+    return unstable[:, :n_v], ok

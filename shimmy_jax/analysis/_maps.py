@@ -13,7 +13,7 @@ import numpy as np
 from .. import _interrupts
 from .._checks import check_arg
 from .._errors import ArgumentError
-from .._jit import compiled_for
+from .._jit import compiled_for, in_buckets
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
@@ -110,6 +110,7 @@ def hopf_curve(
 
 
 _MAP_CHUNK = 256
+"""Grid points (map) or speeds (root locus) per call: every map and locus compiles its kernel once."""
 
 
 @eqx.filter_jit
@@ -192,19 +193,21 @@ def stability_map(
         else:
             values[name] = grid.ravel()
     flat, _ = _flatten_batch(_batch_with(params, values, load_rule, g))
-    # Pad the batch to a multiple of _MAP_CHUNK lanes (repeating the last point) so that maps
-    # of similar sizes share one compilation; the padding is dropped below.
     n = X.size
-    n_pad = -(-n // _MAP_CHUNK) * _MAP_CHUNK
-    pad = lambda a: jnp.concatenate([a, jnp.broadcast_to(a[-1:], (n_pad - n,))])  # noqa: E731
-    flat = type(flat)(**{k: pad(jnp.broadcast_to(getattr(flat, k), (n,))) for k in flat.keys()})
-    Vj = pad(jnp.asarray(V))
-    compiled, compile_s = compiled_for(_map_core, model, flat, Vj)
-    t1 = time.perf_counter()
-    t0 = t1 - compile_s
-    re, dom = _interrupts.call(compiled, model, flat, Vj)
-    re, dom = re[:n], dom[:n]
+    flat = type(flat)(**{k: np.broadcast_to(np.asarray(getattr(flat, k)), (n,)) for k in flat.keys()})
+    compile_s = 0.0
+    t0 = time.perf_counter()
+
+    def solve(piece):  # pieces of _MAP_CHUNK points: one compilation serves every map
+        nonlocal compile_s
+        p, v = piece
+        compiled, seconds = compiled_for(_map_core, model, p, v)
+        compile_s += seconds
+        return _interrupts.call(compiled, model, p, v)
+
+    re, dom = in_buckets(solve, (flat, V), (_MAP_CHUNK,))
     t2 = time.perf_counter()
+    t1 = t0 + compile_s
     unit = lambda n: "m/s" if n == SPEED else params.INFO[n].unit  # noqa: E731
     return StabilityMap(
         x=x, y=y, x_values=xv, y_values=yv, max_real_part=np.asarray(re).reshape(X.shape),
@@ -273,6 +276,6 @@ def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = N
     v = np.asarray(check_arg("speeds", speeds, "positive", "m/s"), np.float64)
     if v.ndim != 1 or v.size < 1:
         raise ArgumentError("speeds", speeds, "a 1-D array of speeds > 0 (m/s)")
-    w, dom = _locus_core(model, params, jnp.asarray(v))
+    w, dom = in_buckets(lambda piece: _locus_core(model, params, jnp.asarray(piece)), v, (_MAP_CHUNK,))
     return RootLocus(speeds=v, eigenvalues=np.asarray(w), dominant=np.asarray(dom), mode_names=mode_labels(model))
 

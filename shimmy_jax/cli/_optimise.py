@@ -177,9 +177,7 @@ def _cmd_tune_risk(args, model, params) -> int:
 
 
 def _cmd_tune(args) -> int:
-    import jax.numpy as jnp
-
-    from ..design._objective import _abscissa_grid
+    from ..design._objective import abscissa_grid
     from ..design._optimise import check_tune_args, tune_damper
 
     if args.objective == "rollout":
@@ -224,8 +222,8 @@ def _cmd_tune(args) -> int:
 
         loads = np.array([float(params.F_z)]) if fz is None else np.linspace(fz[0], fz[1], 5 if fz[1] > fz[0] else 1)
         speeds = np.linspace(args.v_min, args.v_max, 300)
-        before = np.asarray(_abscissa_grid(model, params, jnp.asarray(speeds), jnp.asarray(loads)))
-        after = np.asarray(_abscissa_grid(model, r.params, jnp.asarray(speeds), jnp.asarray(loads)))
+        before = abscissa_grid(model, params, speeds, loads)
+        after = abscissa_grid(model, r.params, speeds, loads)
         with atomic_path(out / "tuning.png") as tmp:
             save_figure(plot_tuning(r, speeds, before, after, loads), tmp)
         with atomic_path(out / "tuning_log.csv") as tmp, tmp.open("w", encoding="utf-8") as fh:

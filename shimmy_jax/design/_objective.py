@@ -14,6 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._jit import in_buckets
 from ..analysis._linearise import linearise
 from ..models import GearModel
 from ..models._params import Parameters
@@ -35,6 +36,17 @@ def _real_parts(model, params, speeds, loads):
 def _abscissa_grid(model, params, speeds, loads):
     """Largest real part at every (speed, load), 1/s, shape (n_speeds, n_loads)."""
     return jnp.max(_real_parts(model, params, speeds, loads), axis=-1)
+
+
+SPEED_BUCKETS = (128,)
+"""Speeds per call of `_abscissa_grid`: the check's grid and its zooms share one compilation."""
+
+
+def abscissa_grid(model, params, speeds, loads) -> np.ndarray:
+    """`_abscissa_grid` in pieces of `SPEED_BUCKETS` speeds (`_jit.in_buckets`), on the host."""
+    loads = jnp.asarray(loads)
+    return in_buckets(lambda v: _abscissa_grid(model, params, jnp.asarray(v), loads), np.asarray(speeds, np.float64),
+                      SPEED_BUCKETS)
 
 
 def _with(params, keys, values):
@@ -79,14 +91,14 @@ def max_real_part_check(model: GearModel, params: Parameters, v_min: float, v_ma
     """
     loads = np.atleast_1d(np.asarray(params.F_z if loads is None else loads, np.float64))
     speeds = np.linspace(v_min, v_max, int(n_check))
-    a = np.asarray(_abscissa_grid(model, params, jnp.asarray(speeds), jnp.asarray(loads)))
+    a = abscissa_grid(model, params, speeds, loads)
     i, j = np.unravel_index(np.argmax(a), a.shape)
     best = (float(a[i, j]), float(speeds[i]), float(loads[j]))
     h = speeds[1] - speeds[0]
     for _ in range(int(zoom)):
         lo, hi = max(v_min, best[1] - h), min(v_max, best[1] + h)
         fine = np.linspace(lo, hi, 41)
-        a = np.asarray(_abscissa_grid(model, params, jnp.asarray(fine), jnp.asarray(loads)))
+        a = abscissa_grid(model, params, fine, loads)
         i, j = np.unravel_index(np.argmax(a), a.shape)
         if a[i, j] > best[0]:
             best = (float(a[i, j]), float(fine[i]), float(loads[j]))

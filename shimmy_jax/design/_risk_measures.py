@@ -38,9 +38,12 @@ def _abscissa_batch(model, params, v):
 
 def _abscissa_at(model, params, v, devices=None):
     """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s; shared among `devices`."""
+    from .._jit import in_buckets
+    from ..analysis._hurwitz import set_buckets
     from ..simulation._devices import map_devices
 
-    return map_devices(lambda p, vv: _abscissa_batch(model, p, vv), params, np.float64(v), devices=devices)
+    return in_buckets(lambda piece: map_devices(lambda p, vv: _abscissa_batch(model, p, vv), piece, np.float64(v),
+                                                devices=devices), params, set_buckets(devices))
 
 
 def _chunk_stability(model, params, speeds, v_star, devices=None):

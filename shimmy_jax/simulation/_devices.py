@@ -30,8 +30,9 @@ def map_devices(fn, params, *args, devices=None):
     """
     devices = [] if devices is None else list(devices)
     if len(devices) <= 1:
-        if devices:
-            params, args = jax.device_put((params, args), devices[0])
+        # On the default device for None, placed there explicitly: a call on uncommitted host arrays and
+        # one on arrays of that device would otherwise compile `fn` twice (their shardings differ).
+        params, args = jax.device_put((params, args), devices[0] if devices else jax.devices()[0])
         return jax.tree_util.tree_map(np.asarray, fn(params, *args))
     n = int(np.shape(jax.tree_util.tree_leaves(params)[0])[0])
     share = -(-n // len(devices))

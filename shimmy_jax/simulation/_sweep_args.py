@@ -19,7 +19,6 @@ from ..models import GearModel
 from ..models._convention import model_and_params
 from ..models._params import Parameters
 from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
-from ._chunk_solve import _bucket
 from ._memory import memory_limit_bytes
 from ._metrics import window_grid
 
@@ -34,6 +33,11 @@ DEFAULT_CHUNK = {"cpu": 256}
 the lock-step standard sweep ran in 9.1 s in blocks of 250 lanes against 10.6 s in one block of 1000
 (docs/performance.md): lanes of nearby speeds share a block, and a lock-step block then takes fewer
 steps; a fused block runs until its slowest lane; on a GPU wide blocks fill the device."""
+FUSED_BLOCK = {"cpu": 128}
+"""Default fused block (lanes) per backend; the largest default chunk elsewhere. On this project's 2-core
+CPU blocks of 128 and 250 lanes ran the standard sweep in the same time and 512 or more in twice it
+(docs/performance.md, the ablation of the fused loop); a small sweep's padded lanes cost less than
+a compilation per size."""
 _MAX_STEPS = 2**31 - 1  # steps are counted in int32
 
 
@@ -193,9 +197,9 @@ def _block_size(strategy: str, lockstep_block, block, n_lanes: int, most: int, e
         block = equal if lockstep_block is None else check_int("lockstep_block", lockstep_block, 1)
         block = min(block, n_lanes)
     elif strategy == "fused":
-        # Default: `most` lanes, or a power of two for fewer, so that sweeps of similar size share one
-        # compiled program (in a process, and in the persistent compilation cache across runs).
-        block = min(most, _bucket(n_lanes, 8)) if block is None else check_int("block", block, 1)
+        # Default: one width per backend, whatever the sweep's size, so that every sweep of a model and
+        # runway shares one compiled program (in a process, and in the persistent cache across runs).
+        block = FUSED_BLOCK.get(jax.default_backend(), most) if block is None else check_int("block", block, 1)
     else:
         block = 1
     return block

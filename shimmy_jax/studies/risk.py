@@ -13,6 +13,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 
 from ..plot._base import save_figure
@@ -42,7 +43,11 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     dists = parse_uncertain(specs, type(base))
     n, chunk, n_v = (1024, 1024, 40) if quick else (100_000, 8192, 100)
     speeds = np.linspace(1.0, 80.0, n_v)
-    r = risk(base, dists, speeds, samples=n, chunk_size=chunk, load_rule=True, progress=False, model=model)
+    # One CPU device, as the command line's default for risk (XLA spreads a chunk over every core of
+    # one device); its kernels are then the very executables the damper tuning below reuses.
+    devices = jax.devices()[:1] if jax.default_backend() == "cpu" else None
+    r = risk(base, dists, speeds, samples=n, chunk_size=chunk, load_rule=True, progress=False, model=model,
+             devices=devices)
     save_figure(plot_risk(r, title=f"calibrated gear, M_s 675-825 kg, {n} samples"), out / "risk.png")
     rows = [(v, v * 3.6, int(k), r.samples, p, lo, hi) for v, k, p, lo, hi in
             zip(r.speeds_mps, r.unstable_counts, r.p_unstable, r.ci95_low, r.ci95_high)]
