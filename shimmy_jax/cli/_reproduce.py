@@ -13,7 +13,7 @@ __all__ = ["register"]
 def _cmd_reproduce(args) -> int:
     from tqdm import tqdm
 
-    from .. import studies
+    from .. import _compile_log, studies
     from ..studies._report import write_report
 
     names = studies.available() if not args.only else [n.strip() for n in args.only.split(",") if n.strip()]
@@ -25,9 +25,12 @@ def _cmd_reproduce(args) -> int:
     bar = tqdm(mods, desc="studies", unit="study", file=sys.stderr, disable=args.no_progress)
     for mod in bar:
         bar.set_postfix_str(mod.NAME)
-        res = mod.run(out, quick=args.quick)
+        with _compile_log.record() as log:
+            res = mod.run(out, quick=args.quick)
+        res.compile_seconds, res.compilations = log.seconds(), log.count()
         results.append(res)
-        tqdm.write(f"{mod.NAME}: {res.seconds:.1f} s, {len(res.figures)} figures", file=sys.stderr)
+        tqdm.write(f"{mod.NAME}: {res.seconds:.1f} s ({res.compile_seconds:.1f} s compiling), "
+                   f"{len(res.figures)} figures", file=sys.stderr)
     write_report(out, results, args.quick)
     print(f"reproduce: {len(results)} studies in {time.perf_counter() - t0:.1f} s; report: {out / 'report.md'}")
     return 0

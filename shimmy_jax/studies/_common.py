@@ -23,6 +23,8 @@ class StudyResult:
         data: CSV (or other data) files written, relative to the output folder.
         findings: machine-readable results (numbers) for the summary and tests.
         seconds: wall time of the study.
+        compile_seconds, compilations: XLA compile time (s) and compilations inside the study, when
+            `shimmy-jax reproduce` recorded them (`shimmy_jax._compile_log`); NaN and 0 otherwise.
         conclusions: the paper's conclusions this study checks, each (conclusion, verdict, evidence).
     """
 
@@ -34,6 +36,8 @@ class StudyResult:
     findings: dict = dataclasses.field(default_factory=dict)
     seconds: float = float("nan")
     conclusions: list = dataclasses.field(default_factory=list)
+    compile_seconds: float = float("nan")
+    compilations: int = 0
 
 
 def write_csv(path: Path, header: list[str], rows) -> Path:

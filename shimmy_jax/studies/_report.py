@@ -37,10 +37,15 @@ def write_report(out, results, quick: bool) -> str:
         "table), so the reproduction uses the calibrated preset `paper-calibrated` (docs/calibration.md), "
         "which has the paper's unstable bands, and each section says which gear it uses.",
         "",
-        "| study | wall time [s] |",
-        "|---|---|",
+        "| study | wall time [s] | compile [s] | run [s] | compilations |",
+        "|---|---|---|---|---|",
     ]
-    lines += [f"| {r.name} | {r.seconds:.1f} |" for r in results]
+    lines += [f"| {r.name} | {r.seconds:.1f} | {r.compile_seconds:.1f} | {r.seconds - r.compile_seconds:.1f} "
+              f"| {r.compilations} |" for r in results]
+    lines += [f"| total | {sum(r.seconds for r in results):.1f} | {sum(r.compile_seconds for r in results):.1f} "
+              f"| {sum(r.seconds - r.compile_seconds for r in results):.1f} | {sum(r.compilations for r in results)} |",
+              "", "Compile is XLA's compilation of the study's kernels (a persistent-cache load on a second run); "
+              "run is the rest of its wall time: solving, tracing, figures and files."]
     lines.append("")
     for r in results:
         lines += [f"## {r.title}", "", r.markdown.strip(), ""]

@@ -1,0 +1,77 @@
+"""Fixed batch sizes: `_jit.in_buckets`, and each batched kernel compiled once whatever the batches.
+
+Compile time is user time: a command must compile each kernel once per model and bucket. The
+compilations are counted with `shimmy_jax._compile_log` (jax.monitoring's compile events), and the
+padded results are checked against the same sets solved one by one.
+"""
+
+import jax
+import numpy as np
+import pytest
+
+import shimmy_jax as sj
+from shimmy_jax import _compile_log
+from shimmy_jax._jit import bucket, in_buckets
+
+
+def test_bucket_is_the_smallest_size_that_holds_n_else_the_largest():
+    assert [bucket(n, (1, 64)) for n in (1, 2, 64, 65, 1000)] == [1, 64, 64, 64, 64]
+
+
+@pytest.mark.parametrize("n", [1, 3, 64, 65, 130])
+def test_in_buckets_pads_and_cuts(n):
+    """Pieces have bucket sizes only; each entry's output is the call's on that entry; padding is cut."""
+    seen = []
+
+    def call(piece):
+        seen.append(piece["x"].shape[0])
+        return {"y": piece["x"] * 2.0, "z": np.stack([piece["x"], -piece["x"]], axis=1)}
+
+    x = np.arange(n, dtype=np.float64)
+    out = in_buckets(call, {"x": x}, (4, 64))
+    np.testing.assert_array_equal(out["y"], 2.0 * x)
+    np.testing.assert_array_equal(out["z"], np.stack([x, -x], axis=1))
+    assert set(seen) <= {4, 64} and sum(seen) >= n
+
+
+def _compilations(log, kernel):
+    return sum(n for name, n, _ in log.by_kernel() if name == f"jit({kernel})")
+
+
+def test_critical_speeds_compile_once_for_every_batch_size():
+    """Batches of 2, 5 and 40 sets share one compilation (an unusual grid, so nothing is cached yet),
+    and every set's crossings are those of the set alone (padding changes no result)."""
+    base = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
+    c_psi = np.linspace(10.0, 60.0, 40)
+    with _compile_log.record() as log:
+        results = [sj.critical_speeds(base.replace(C_psi=c_psi[:n]), 0.5, 90.0, n_grid=301) for n in (2, 5, 40)]
+    assert _compilations(log, "_critical_batch") == 1, log.by_kernel()
+    alone = sj.critical_speeds(base.replace(C_psi=float(c_psi[4])), 0.5, 90.0, n_grid=301)
+    for res in results[1:]:
+        np.testing.assert_allclose(res.speeds[4], alone.speeds, rtol=1e-12)
+        np.testing.assert_array_equal(res.direction[4], alone.direction)
+    assert results[2].grid_abscissa.shape == (40, 301) and alone.report().critical_speeds_mps
+
+
+def test_maps_and_loci_compile_once_for_every_size():
+    """Root loci of 10, 90 and 300 speeds and maps of 4 x 3 and 30 x 20 points: one compilation each."""
+    p = sj.NLG5Params.defaults().replace(K_psi=21000.0, C_psi=15.0).with_load_rule()
+    with _compile_log.record() as log:
+        loci = [sj.root_locus(p, np.linspace(1.0, 80.0, n)) for n in (10, 90, 300)]
+        for nx, ny in ((4, 3), (30, 20)):
+            sj.stability_map(p, "speed", np.linspace(1.0, 80.0, nx), "C_psi", np.linspace(5.0, 50.0, ny))
+    assert _compilations(log, "_locus_core") <= 1 and _compilations(log, "_map_core") <= 1, log.by_kernel()
+    assert loci[2].eigenvalues.shape == (300, 9)
+    np.testing.assert_allclose(loci[0].eigenvalues[-1], loci[2].eigenvalues[-1], rtol=1e-12)
+
+
+def test_fused_sweeps_of_any_size_share_one_program():
+    """Sweeps of 3 and 20 speeds on one device run in blocks of the backend's width: one compilation."""
+    p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=700.0).with_load_rule()
+    kw = dict(t_final=0.2, window=0.1, progress=False, devices=jax.devices()[:1])
+    with _compile_log.record() as log:
+        small = sj.sweep(p, [10.0, 30.0, 50.0], **kw)
+        large = sj.sweep(p, np.linspace(10.0, 50.0, 20), **kw)
+    assert _compilations(log, "_device_fn") <= 1, log.by_kernel()
+    assert small.settings["block"] == large.settings["block"]
+    np.testing.assert_array_equal(small.amplitude_rad[0], large.amplitude_rad[0])
