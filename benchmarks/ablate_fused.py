@@ -81,7 +81,8 @@ def _patched(module, changes):
             setattr(module, k, v)
 
 
-def _solver(model, params, block, oob_none):
+def _solver(model, params, block, oob_none, runway=None):
+    """The jitted solve of one block: lanes (speed, runway row) -> (amplitudes, steps)."""
     import jax
     import jax.numpy as jnp
 
@@ -92,16 +93,23 @@ def _solver(model, params, block, oob_none):
     ts = jnp.asarray(window_grid(T_FINAL, WINDOW, DT_SAMPLE))
     n = ts.shape[0]
     i = model.index(model.angle)
-    rw = sj.FlatRunway()
-    vf = jax.vmap(lambda t, y, v: model.vector_field(t, y, (params, v, rw)), in_axes=(0, 1, 0), out_axes=1)
+    if runway is None:
+        lane_runway = lambda rows: (sj.FlatRunway(), None)  # noqa: E731
+    elif isinstance(runway, sj.RoughRunway):  # the harmonic sum, realised per lane
+        lane_runway = lambda rows: (jax.vmap(lambda r: runway.realise(jax.random.key(r)))(rows), 0)  # noqa: E731
+    else:  # a table of realisations, each lane reading its row
+        lane_runway = lambda rows: (jax.vmap(runway.select)(rows), 0)  # noqa: E731
     oob = (lambda y: jnp.zeros(y.shape[1], bool)) if oob_none else jax.vmap(model.out_of_bounds, in_axes=1)
     t1f = _fused.t1_floor(T_FINAL)
 
     @jax.jit
-    def solve(V):
+    def solve(V, rows):
+        rw, rw_axis = lane_runway(rows)
+        vf = jax.vmap(lambda t, y, v, w: model.vector_field(t, y, (params, v, w)), in_axes=(0, 1, 0, rw_axis),
+                      out_axes=1)
         y0 = jax.vmap(lambda v: model.initial_state(params, v, PSI0))(V)
         eq = jax.vmap(lambda v: model.equilibrium(params, v)[i])(V)
-        field = lambda t, y: vf(t, y, V)  # noqa: E731
+        field = lambda t, y: vf(t, y, V, rw)  # noqa: E731
         c = _fused.init(field, oob, y0.T, T_FINAL)
         c = _fused.segment(field, oob, c, T_FINAL, t1f, ts, n, eq, i, RTOL, ATOL, 10**6, 2**30)
         out = _fused.finish(c, n)
@@ -110,7 +118,8 @@ def _solver(model, params, block, oob_none):
     return solve
 
 
-def _run_variant(changes, block, repeats):
+def _run_variant(changes, block, repeats, lanes=None, runway=None):
+    """(compile s, best run s, runs, amplitudes, total steps) of one variant over `lanes` (speeds, rows)."""
     import jax
 
     import shimmy_jax as sj
@@ -118,24 +127,80 @@ def _run_variant(changes, block, repeats):
 
     model = sj.NLG5()
     params = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
-    speeds = np.linspace(V_MIN, V_MAX, N_SPEEDS)
-    n_blocks = -(-N_SPEEDS // block)
-    padded = np.concatenate([speeds, np.full(n_blocks * block - N_SPEEDS, speeds[-1])]).reshape(n_blocks, block)
+    speeds, rows = (np.linspace(V_MIN, V_MAX, N_SPEEDS), np.zeros(N_SPEEDS, np.int32)) if lanes is None else lanes
+    n_lanes = speeds.size
+    n_blocks = -(-n_lanes // block)
+    sel = np.minimum(np.arange(n_blocks * block), n_lanes - 1).reshape(n_blocks, block)
     with _patched(_fused, changes):
-        solve = _solver(model, params, block, "OOB" in changes)
+        solve = _solver(model, params, block, "OOB" in changes, runway)
         t0 = time.perf_counter()
-        compiled = solve.lower(jax.ShapeDtypeStruct((block,), np.float64)).compile()
+        compiled = solve.lower(jax.ShapeDtypeStruct((block,), np.float64),
+                               jax.ShapeDtypeStruct((block,), np.int32)).compile()
         compile_s = time.perf_counter() - t0
     runs, out = [], None
     for _ in range(repeats):
         t0 = time.perf_counter()
-        res = [compiled(v) for v in padded]
+        res = [compiled(speeds[b], rows[b]) for b in sel]
         res = [(np.asarray(a), np.asarray(s)) for a, s in res]
         runs.append(time.perf_counter() - t0)
         out = res
-    amp = np.concatenate([a for a, _ in out])[:N_SPEEDS]
-    steps = int(np.concatenate([s for _, s in out])[:N_SPEEDS].sum())
+    amp = np.concatenate([a for a, _ in out])[:n_lanes]
+    steps = int(np.concatenate([s for _, s in out])[:n_lanes].sum())
     return compile_s, min(runs), runs, amp, steps
+
+
+def _rough_variants():
+    """name -> runway of the rough lanes: how a lane reads the roughness, one construct at a time."""
+    import jax
+    import jax.numpy as jnp
+
+    import shimmy_jax as sj
+    from shimmy_jax.models._runway import TabulatedRunway
+
+    class HermiteNodes(TabulatedRunway):  # the quintic from six gathered node values (main before)
+        def profile(self, x):
+            h = self.dx
+            u = jnp.asarray(x, jnp.float64) / h
+            j = jnp.clip(jnp.floor(u), 0, self.q.shape[-1] - 2).astype(jnp.int32)
+            u = u - j
+            q0, q1 = self.q[self.row, j], self.q[self.row, j + 1]
+            d0, d1 = self.dq[self.row, j] * h, self.dq[self.row, j + 1] * h
+            c0, c1 = self.d2q[self.row, j] * h**2, self.d2q[self.row, j + 1] * h**2
+            u2, u3 = u * u, u * u * u
+            u4, u5 = u3 * u, u3 * u2
+            q = ((1 - 10 * u3 + 15 * u4 - 6 * u5) * q0 + (u - 6 * u3 + 8 * u4 - 3 * u5) * d0
+                 + 0.5 * (u2 - 3 * u3 + 3 * u4 - u5) * c0 + (10 * u3 - 15 * u4 + 6 * u5) * q1
+                 + (-4 * u3 + 7 * u4 - 3 * u5) * d1 + 0.5 * (u3 - 2 * u4 + u5) * c1)
+            dq = ((-30 * u2 + 60 * u3 - 30 * u4) * (q0 - q1) + (1 - 18 * u2 + 32 * u3 - 15 * u4) * d0
+                  + 0.5 * (2 * u - 9 * u2 + 12 * u3 - 5 * u4) * c0 + (-12 * u2 + 28 * u3 - 15 * u4) * d1
+                  + 0.5 * (3 * u2 - 8 * u3 + 5 * u4) * c1) / h
+            return q, dq
+
+    class FirstCell(TabulatedRunway):  # every evaluation reads cell 0: prices the gather (wrong profile)
+        def profile(self, x):
+            u = jnp.asarray(x, jnp.float64) / self.dx
+            u = u - jnp.floor(u)
+            a = self.cells[self.row, 0]
+            q = a[..., 5]
+            dq = 5 * a[..., 5]
+            for i in (4, 3, 2, 1):
+                q = q * u + a[..., i]
+                dq = dq * u + i * a[..., i]
+            return q * u + a[..., 0], dq / self.dx
+
+    rough = sj.RoughRunway()
+    keys = jax.vmap(lambda r: jax.random.key(r))(jnp.arange(ROUGH_R))
+    table = rough.tabulate(keys, V_MAX * T_FINAL + 1.0)
+    fields = (table.q, table.dq, table.d2q, table.dx, table.row, table.cells)
+    return {
+        "rough, one gather of the cell's six coefficients (as on main)": table,
+        "rough, six gathers of node values (Hermite basis)": HermiteNodes(*fields),
+        "rough, every evaluation in cell 0 (no gather; wrong profile)": FirstCell(*fields),
+        "rough, the harmonic sum (128 cosines per evaluation)": rough,
+    }
+
+
+ROUGH_SPEEDS, ROUGH_R = 64, 4
 
 
 def main():
@@ -167,6 +232,19 @@ def main():
             f"{np.nanmax(np.abs(amp / base_amp - 1)):.1e}"
         print(f"{name:<52} {block:>5} {compile_s:7.2f}s {best:8.3f}s {best / base_run:6.3f}  {same:<9} {steps} "
               f"{' '.join(f'{r:.3f}' for r in runs)}", flush=True)
+
+    # Rough lanes: 64 speeds x 4 realisations in blocks of args.block, against the same lanes on a flat runway.
+    speeds = np.repeat(np.linspace(V_MIN, V_MAX, ROUGH_SPEEDS), ROUGH_R)
+    lanes = (speeds, np.tile(np.arange(ROUGH_R, dtype=np.int32), ROUGH_SPEEDS))
+    print(f"\nrough runway: {ROUGH_SPEEDS} speeds x {ROUGH_R} realisations, blocks of {args.block}; "
+          "ns per lane-step and its ratio to the same lanes on a flat runway")
+    _, flat_best, _, _, flat_steps = _run_variant({}, args.block, args.repeats, lanes)
+    flat_ns = flat_best / flat_steps * 1e9
+    print(f"{'flat, the same lanes':<62} {flat_best:8.3f}s {flat_ns:7.1f} ns  1.000  steps {flat_steps}")
+    for name, runway in _rough_variants().items():
+        _, best, runs, amp, steps = _run_variant({}, args.block, args.repeats, lanes, runway)
+        ns = best / steps * 1e9
+        print(f"{name:<62} {best:8.3f}s {ns:7.1f} ns {ns / flat_ns:6.3f}  steps {steps}", flush=True)
     print(f"\nload average at end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

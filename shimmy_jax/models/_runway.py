@@ -262,7 +262,8 @@ class RoughRunway(eqx.Module):
         n = int(math.ceil(length / dx)) + 2
         lanes = _realise_many(self, keys)
         q, dq, d2q = _tabulate_harmonics(lanes.omegas, lanes.amplitudes[0], lanes.phases, dx, n)
-        return TabulatedRunway(q, dq, d2q, jnp.asarray(dx, jnp.float64), jnp.zeros((), jnp.int32))
+        dx = jnp.asarray(dx, jnp.float64)
+        return TabulatedRunway(q, dq, d2q, dx, jnp.zeros((), jnp.int32), _quintic_cells(q, dq, d2q, dx))
 
     def describe(self) -> dict:
         """The settings as plain numbers (for metadata files)."""
@@ -353,6 +354,24 @@ def _tabulate_harmonics(omegas, amps, phases, dx: float, n: int):
     return jax.vmap(one)(omegas, phases)
 
 
+@jax.jit
+def _quintic_cells(q, dq, d2q, dx):
+    """Each cell's quintic Hermite interpolant in powers of u = x / dx - j, shape (rows, nodes - 1, 6).
+
+    The quintic matching q, dq/dx and d2q/dx2 at both ends of cell j, written as
+    a_0 + a_1 u + ... + a_5 u^5 (the Hermite basis expanded), so that evaluating the profile
+    reads the six coefficients of one cell together.
+    """
+    q0, q1 = q[:, :-1], q[:, 1:]
+    d0, d1 = dq[:, :-1] * dx, dq[:, 1:] * dx
+    c0, c1 = d2q[:, :-1] * dx**2, d2q[:, 1:] * dx**2
+    rise = q1 - q0
+    return jnp.stack([q0, d0, 0.5 * c0,
+                      10 * rise - 6 * d0 - 4 * d1 - 1.5 * c0 + 0.5 * c1,
+                      -15 * rise + 8 * d0 + 7 * d1 + 1.5 * c0 - c1,
+                      6 * rise - 3 * d0 - 3 * d1 - 0.5 * c0 + 0.5 * c1], axis=-1)
+
+
 class TabulatedRunway(Runway):
     """Random-runway realisations on a uniform grid, interpolated by quintic Hermite polynomials.
 
@@ -364,6 +383,9 @@ class TabulatedRunway(Runway):
             shape (n_realisations, n_nodes).
         dx: node spacing, m.
         row: the realisation this runway evaluates (an index into the first axis).
+        cells: each cell's quintic in powers of its local coordinate, shape (n_realisations,
+            n_nodes - 1, 6): what `profile` reads, one gather of six numbers per evaluation
+            (a fused rough lane evaluates the profile at every stage of every step).
     """
 
     q: Float[Array, "r n"]
@@ -371,10 +393,11 @@ class TabulatedRunway(Runway):
     d2q: Float[Array, "r n"]
     dx: Float[Array, ""]
     row: Array
+    cells: Float[Array, "r m 6"]
 
     def select(self, row) -> TabulatedRunway:
         """The same tables, evaluating realisation `row`."""
-        return TabulatedRunway(self.q, self.dq, self.d2q, self.dx, jnp.asarray(row, jnp.int32))
+        return TabulatedRunway(self.q, self.dq, self.d2q, self.dx, jnp.asarray(row, jnp.int32), self.cells)
 
     @property
     def length(self) -> float:
@@ -382,32 +405,16 @@ class TabulatedRunway(Runway):
         return float((self.q.shape[-1] - 1) * self.dx)
 
     def profile(self, x):
-        h = self.dx
-        u_all = jnp.asarray(x, jnp.float64) / h
-        j = jnp.clip(jnp.floor(u_all), 0, self.q.shape[-1] - 2).astype(jnp.int32)
-        u = u_all - j
-        q0, q1 = self.q[self.row, j], self.q[self.row, j + 1]
-        d0, d1 = self.dq[self.row, j] * h, self.dq[self.row, j + 1] * h
-        c0, c1 = self.d2q[self.row, j] * h**2, self.d2q[self.row, j + 1] * h**2
-        u2 = u * u
-        u3 = u2 * u
-        u4 = u3 * u
-        u5 = u4 * u
-        # Quintic Hermite basis on [0, 1] (value, slope, curvature at each end) and its derivative.
-        h0 = 1 - 10 * u3 + 15 * u4 - 6 * u5
-        h1 = u - 6 * u3 + 8 * u4 - 3 * u5
-        h2 = 0.5 * (u2 - 3 * u3 + 3 * u4 - u5)
-        h3 = 10 * u3 - 15 * u4 + 6 * u5
-        h4 = -4 * u3 + 7 * u4 - 3 * u5
-        h5 = 0.5 * (u3 - 2 * u4 + u5)
-        g0 = -30 * u2 + 60 * u3 - 30 * u4
-        g1 = 1 - 18 * u2 + 32 * u3 - 15 * u4
-        g2 = 0.5 * (2 * u - 9 * u2 + 12 * u3 - 5 * u4)
-        g4 = -12 * u2 + 28 * u3 - 15 * u4
-        g5 = 0.5 * (3 * u2 - 8 * u3 + 5 * u4)
-        q = h0 * q0 + h1 * d0 + h2 * c0 + h3 * q1 + h4 * d1 + h5 * c1
-        dq = (g0 * (q0 - q1) + g1 * d0 + g2 * c0 + g4 * d1 + g5 * c1) / h
-        return q, dq
+        u = jnp.asarray(x, jnp.float64) / self.dx
+        j = jnp.clip(jnp.floor(u), 0, self.cells.shape[-2] - 1).astype(jnp.int32)
+        u = u - j
+        a = self.cells[self.row, j]  # (..., 6)
+        q = a[..., 5]
+        dq = 5 * a[..., 5]
+        for i in (4, 3, 2, 1):  # Horner for q and its derivative in u
+            q = q * u + a[..., i]
+            dq = dq * u + i * a[..., i]
+        return q * u + a[..., 0], dq / self.dx
 
 
 def read_pairs(path, name: str, columns: str, units: str) -> np.ndarray:

@@ -295,3 +295,17 @@ def test_measured_profile_refuses_bad_files(tmp_path, text, match):
 def test_measured_profile_missing_file(tmp_path):
     with pytest.raises(sj.ArgumentError, match="readable"):
         sj.MeasuredRunway.from_csv(tmp_path / "none.csv")
+
+
+def test_tabulated_cells_reproduce_the_node_values_and_slopes():
+    """The cells' power-basis quintics (what a lane reads, one gather per evaluation) pass through the
+    tabulated node heights and slopes: at every node of three realisations, to rounding (a node may
+    be evaluated as the end of the cell before it)."""
+    rough = sj.RoughRunway()
+    table = rough.tabulate(jax.random.split(jax.random.key(4), 3), 40.0, dx=0.02)
+    nodes = jnp.arange(table.q.shape[-1] - 1) * table.dx
+    for r in range(3):
+        q, dq = jax.vmap(table.select(r).profile)(nodes)
+        np.testing.assert_allclose(np.asarray(q), np.asarray(table.q[r, :-1]), rtol=0, atol=2e-15)
+        np.testing.assert_allclose(np.asarray(dq), np.asarray(table.dq[r, :-1]), rtol=0, atol=1e-12)
+    assert table.cells.shape == (3, table.q.shape[-1] - 1, 6)
