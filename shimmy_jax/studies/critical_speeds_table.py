@@ -20,6 +20,7 @@ TITLE = "Critical speeds: the paper against shimmy_jax"
 
 PAPER = {750.0: ((54.0, 152.0), 0.045, 0.15), 1000.0: ((33.0, 210.0), 0.18, 0.24)}
 G = 9.81
+CALIBRATED = "calibrated preset"
 
 
 def _sets():
@@ -33,7 +34,7 @@ def _sets():
     try:
         from .. import preset
 
-        sets.append(("calibrated preset", NLG5(), preset("paper-calibrated"),
+        sets.append((CALIBRATED, NLG5(), preset("paper-calibrated"),
                      "parameters fitted to the paper's bands (docs/calibration.md)"))
     except ImportError:
         pass
@@ -43,6 +44,7 @@ def _sets():
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import critical_speeds, root_locus
     from ..analysis._continuation import continue_cycles
+    from ._shared import calibrated_branch, calibrated_report
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -50,7 +52,8 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     for label, model, base, _ in _sets():
         for m in (750.0, 1000.0):
             p = base.replace(M_s=m).with_load_rule()
-            rep = critical_speeds(p, 0.5, 90.0, model=model).report()
+            shared = label == CALIBRATED  # analysed once per reproduce run (Fig. 4 draws its branch)
+            rep = calibrated_report(m) if shared else critical_speeds(p, 0.5, 90.0, model=model).report()
             loc = root_locus(p, np.linspace(0.5, 90.0, 90), model=model)
             names = loc.mode_names
             tors = np.array([names[d] == "torsion" for d in loc.dominant.ravel()]).reshape(loc.dominant.shape)
@@ -59,8 +62,8 @@ def run(out: Path, quick: bool = False) -> StudyResult:
             band = rep.unstable_intervals_mps
             amp = None
             if band and not quick:
-                br = continue_cycles(p, 0.5 * (band[0][0] + band[0][1]), model=model, v_max=90.0, ds=0.05,
-                                     ds_max=0.15)
+                br = calibrated_branch(m) if shared else continue_cycles(
+                    p, 0.5 * (band[0][0] + band[0][1]), model=model, v_max=90.0, ds=0.05, ds_max=0.15)
                 amp = float(np.max(br.amplitude_rad))
             (plo, phi), pflat, prough = PAPER[m]
             ours = ", ".join(f"{lo * 3.6:.1f}-{hi * 3.6:.1f}" for lo, hi in band) or "none (stable)"

@@ -31,7 +31,7 @@ def _band(speeds, amp, threshold=THRESHOLD):
 
 def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
     from .. import NLG5, RoughRunway, critical_speeds, sweep
-    from ..analysis._continuation import continue_cycles
+    from ._shared import calibrated_branch
 
     t0 = time.perf_counter()
     out = Path(out)
@@ -44,13 +44,8 @@ def run(out: Path, quick: bool = False, seed: int = 0) -> StudyResult:
     rough = sweep(params, speeds, RoughRunway(), n_r, seed=seed, t_final=t_final, window=1.0, progress=False)
     crit = critical_speeds(params, 0.5, 80.0, model=NLG5())
     reports = [crit.report(i) for i in range(len(masses))]
-    branches = []
-    if not quick:
-        for i, m in enumerate(masses):
-            p = base.replace(M_s=float(m), F_z=float(m) * G)
-            ivs = reports[i].unstable_intervals_mps
-            branches.append(continue_cycles(p, 0.5 * (ivs[0][0] + ivs[0][1]), v_max=80.0, ds=0.04, ds_max=0.12)
-                            if ivs else None)
+    # The calibrated gear's branches, continued once per reproduce run (the critical-speed table reads them too).
+    branches = [] if quick else [calibrated_branch(float(m)) for m in masses]
 
     fig, axes = plt.subplots(1, 2, figsize=(14, 5.2), constrained_layout=True, sharey=True)
     findings, rows = {}, []
