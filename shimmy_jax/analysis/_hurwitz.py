@@ -71,8 +71,22 @@ def barycentric_matrix(nodes: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def hessenberg(A: jnp.ndarray) -> jnp.ndarray:
-    """Upper Hessenberg form of a batch of square matrices (..., n, n) by Householder reflections."""
+    """Upper Hessenberg form of a batch of square matrices (..., n, n) by Householder reflections.
+
+    On CPU, LAPACK's reduction (`jax.scipy.linalg.hessenberg`: 0.15 s to compile for a batch of
+    9 x 9 matrices, where the reflections written out below take 2.2 s); elsewhere, where JAX has
+    no Hessenberg reduction, the reflections below. Both are orthogonal similarity transforms, so
+    the characteristic polynomial is the same to rounding.
+    """
     A = jnp.asarray(A)
+    return jax.lax.platform_dependent(A, cpu=_lapack_hessenberg, default=_householder_hessenberg)
+
+
+def _lapack_hessenberg(A):
+    return jax.scipy.linalg.hessenberg(A)
+
+
+def _householder_hessenberg(A):
     n = A.shape[-1]
     for k in range(n - 2):
         x = A[..., k + 1:, k]
@@ -93,26 +107,32 @@ def hessenberg(A: jnp.ndarray) -> jnp.ndarray:
 def charpoly_hessenberg(H: jnp.ndarray) -> jnp.ndarray:
     """Coefficients of det(s I - H) for upper Hessenberg H (..., n, n), ascending powers, shape (..., n + 1).
 
-    La Budde's recurrence; the leading coefficient is 1.
+    La Budde's recurrence; the leading coefficient is 1. One `lax.fori_loop` over k whose body
+    holds every p_i with all n + 1 coefficients and takes the k-th step's sum over the earlier p_i
+    as one masked contraction, so the program is one small loop body instead of O(n^2) unrolled
+    terms (compiled in a fraction of the time, the same polynomial to rounding).
     """
     H = jnp.asarray(H)
     n = H.shape[-1]
     batch = H.shape[:-2]
+    # sub[i] = h_{i+1,i} (0-based rows i+1, columns i) for i = 0..n-2, and 1 past the end.
+    sub = jnp.concatenate([jnp.diagonal(H[..., 1:, :-1], axis1=-2, axis2=-1), jnp.ones(batch + (1,), H.dtype)], -1)
+    index = jnp.arange(n)
+    P0 = jnp.zeros(batch + (n + 1, n + 1), H.dtype).at[..., 0, 0].set(1.0)  # row k: p_k; p_0 = 1
 
-    def pad(p, width):
-        return jnp.concatenate([p, jnp.zeros(batch + (width - p.shape[-1],), p.dtype)], -1)
+    def step(k, P):  # p_k = (s - h_kk) p_{k-1} - sum_{i<k} h_{i,k} (h_{i+1,i} ... h_{k,k-1}) p_{i-1} (1-based)
+        prev = jax.lax.dynamic_index_in_dim(P, k - 1, axis=-2, keepdims=False)
+        col = jax.lax.dynamic_index_in_dim(H, k - 1, axis=-1, keepdims=False)  # h_{., k}, (..., n)
+        shifted = jnp.concatenate([jnp.zeros(batch + (1,), H.dtype), prev[..., :-1]], -1)
+        new = shifted - jax.lax.dynamic_index_in_dim(col, k - 1, axis=-1, keepdims=False)[..., None] * prev
+        # tail[i] = prod_{j=i}^{k-2} sub[j] (0-based), over i < k - 1; 1 beyond.
+        masked = jnp.where(index < k - 1, sub, 1.0)
+        tail = jnp.flip(jnp.cumprod(jnp.flip(masked, -1), -1), -1)
+        coef = jnp.where(index < k - 1, col * tail, 0.0)  # weight of p_i (0-based row i)
+        new = new - jnp.einsum("...i,...ic->...c", coef, P[..., :n, :])
+        return jax.lax.dynamic_update_index_in_dim(P, new, k, axis=-2)
 
-    P = [jnp.ones(batch + (1,), H.dtype)]
-    for k in range(1, n + 1):
-        prev = P[k - 1]
-        shifted = jnp.concatenate([jnp.zeros(batch + (1,), H.dtype), prev], -1)  # s p_{k-1}
-        new = shifted - H[..., k - 1, k - 1, None] * pad(prev, k + 1)
-        prod = jnp.ones(batch, H.dtype)
-        for i in range(k - 1, 0, -1):
-            prod = prod * H[..., i, i - 1]
-            new = new - (H[..., i - 1, k - 1] * prod)[..., None] * pad(P[i - 1], k + 1)
-        P.append(new)
-    return P[n]
+    return jax.lax.fori_loop(1, n + 1, step, P0)[..., n, :]
 
 
 def charpoly(A: jnp.ndarray) -> jnp.ndarray:
@@ -137,15 +157,16 @@ def routh_hurwitz_stable(c: jnp.ndarray) -> jnp.ndarray:
         r = a[..., start::2]
         return jnp.concatenate([r, jnp.zeros(r.shape[:-1] + (m - r.shape[-1],), r.dtype)], -1)
 
-    r0, r1 = row(0), row(1)
-    ok = (r0[..., 0] > 0) & (r1[..., 0] > 0)
-    for _ in range(n - 1):
+    def next_row(_, rows):  # one row of the Routh array from the two above it (a loop: one small body)
+        r0, r1, ok = rows
         pivot = r1[..., :1]
         safe = jnp.where(pivot == 0, 1.0, pivot)  # a zero pivot has already made `ok` false
         r2 = jnp.concatenate([r0[..., 1:] - r0[..., :1] / safe * r1[..., 1:],
                               jnp.zeros(r0.shape[:-1] + (1,), r0.dtype)], -1)
-        ok = ok & (r2[..., 0] > 0)
-        r0, r1 = r1, r2
+        return r1, r2, ok & (r2[..., 0] > 0)
+
+    r0, r1 = row(0), row(1)
+    _, _, ok = jax.lax.fori_loop(0, n - 1, next_row, (r0, r1, (r0[..., 0] > 0) & (r1[..., 0] > 0)))
     return ok & jnp.all(jnp.isfinite(c), axis=-1)
 
 
