@@ -26,7 +26,7 @@ _LOCK = threading.Lock()
 _REGISTERED = False
 
 
-@dataclasses.dataclass
+@dataclasses.dataclass(eq=False)  # open logs are told apart by identity (they may hold the same events)
 class CompileLog:
     """Compilations seen while a `record()` was open.
 

@@ -75,3 +75,13 @@ def test_fused_sweeps_of_any_size_share_one_program():
     assert _compilations(log, "_device_fn") <= 1, log.by_kernel()
     assert small.settings["block"] == large.settings["block"]
     np.testing.assert_array_equal(small.amplitude_rad[0], large.amplitude_rad[0])
+
+
+def test_compile_logs_nest():
+    """A log opened inside another sees the same compilations; each closes on its own."""
+    with _compile_log.record() as outer:
+        with _compile_log.record() as inner:
+            jax.jit(lambda x: x * 3.0 + 1.0)(np.arange(7.0))
+        jax.jit(lambda x: x * 5.0 - 1.0)(np.arange(7.0))
+    assert inner.count() >= 1 and outer.count() >= inner.count() + 1
+    assert outer.seconds() >= inner.seconds() > 0.0

@@ -98,7 +98,9 @@ def configure_jax(args) -> None:
         except OSError:
             return  # no cache where none can be written: every command still works, it compiles
         jax.config.update("jax_compilation_cache_dir", str(path))
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+        # Every program, however quick to compile: a command compiles dozens of small ones (0.01-0.5 s
+        # each), which together cost a warm run seconds; a cache entry loads in milliseconds.
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
 
 
 def sweep_devices(args):
