@@ -16,6 +16,7 @@ from shimmy_jax._jit import bucket, in_buckets
 
 def test_bucket_is_the_smallest_size_that_holds_n_else_the_largest():
     assert [bucket(n, (1, 64)) for n in (1, 2, 64, 65, 1000)] == [1, 64, 64, 64, 64]
+    assert [bucket(n, (16,)) for n in (1, 16, 17)] == [16, 16, 16]
 
 
 @pytest.mark.parametrize("n", [1, 3, 64, 65, 130])

@@ -35,8 +35,9 @@ from ._stability_report import StabilityReport, _unstable_intervals
 __all__ = ["CriticalSpeeds", "critical_speeds"]
 
 
-SET_BUCKETS = (1, 64)
-"""Parameter sets per call of the critical-speed kernel: one set, or pieces of 64 (`_jit.in_buckets`)."""
+SET_BUCKETS = (16,)
+"""Parameter sets per call of the critical-speed kernel (`_jit.in_buckets`): one size for every batch, so
+a model's kernel compiles once (about 2 s); a single set pays for 15 padded ones (about 50 ms)."""
 GRID_BUCKET = 256
 """The search grid is padded (repeating its last speed) to a multiple of this many speeds."""
 
