@@ -7,7 +7,7 @@ once per variant. A variant replaces one construct of the loop (`shimmy_jax.simu
 patching the module-level function that holds it, so each row differs from "as on main" in that
 construct alone. Every variant is compiled, then run `--repeats` times; the best run is printed
 with its ratio to "as on main", whether its amplitudes are bit-identical to main's, and its total
-steps. Variants that change the semantics (no guard, no sampling, no status updates) exist only to
+steps. Variants that change the semantics (no guard, no sampling, no status updates, masks left out) exist only to
 price their construct: their results are not meant to be used.
 """
 
@@ -54,6 +54,16 @@ def _variants(_fused):
     def stages_no_fsal_mask(field, t0, tn, y0, f0):  # f recomputed at the start: prices the carried f
         return _ORIGINAL["_stages"](field, t0, tn, y0, field(t0, y0))
 
+    def status_ok_only(status, running, accepted, oob1, tprev, steps, t1, max_steps):  # no diverged, no limit
+        return jnp.where(running & (tprev >= t1), _fused.Status.OK, status)
+
+    def advance_unmasked(c, running, keep, accepted, status, t0, tn, tprev, tnext, y1, f1, coeffs):
+        # Only the state, its derivative and the dense output keep their masks: prices the others.
+        return c._replace(tprev=tprev, tnext=tnext, y=jnp.where(accepted, y1, c.y), f=jnp.where(accepted, f1, c.f),
+                          seg_t0=t0, seg_t1=tn, coeffs=jnp.where(accepted, coeffs, c.coeffs),
+                          steps=c.steps + running.astype(jnp.int32), rejected=c.rejected + (~keep).astype(jnp.int32),
+                          status=status)
+
     return {
         "as on main (NaN guard on the per-lane norm)": {},
         "NaN guard on the (n_states, lanes) arrays": {"_error_norm": error_components},
@@ -62,6 +72,8 @@ def _variants(_fused):
         "no dense sampling (max over accepted steps: none)": {"_take_sample": no_sampling, "pending": never_pending},
         "loop condition without pending's gather": {"busy": busy_no_gather},
         "FSAL stage recomputed (no carried f)": {"_stages": stages_no_fsal_mask},
+        "status updates: only ok at t1": {"_status": status_ok_only},
+        "carry masks kept on y, f and the dense output only": {"_advance": advance_unmasked},
     }
 
 

@@ -212,6 +212,31 @@ def _dense_coeffs(ks, y0, y1, angle: int):
                       fa1 - 4 * fa0 - 11 * ya0 - 5 * ya1 + 16 * ymid, fa0, ya0])
 
 
+def _status(status, running, accepted, oob1, tprev, steps, t1, max_steps):
+    """Each lane's status after the step: diverged, ok at t1, out of steps, or still running."""
+    steps = steps + running.astype(jnp.int32)
+    new = jnp.where(accepted & oob1, Status.DIVERGED, status)
+    new = jnp.where((new == STATUS_RUNNING) & (tprev >= t1), Status.OK, new)
+    new = jnp.where(running & (new == STATUS_RUNNING) & (steps >= max_steps), Status.MAX_STEPS, new)
+    return jnp.where(running, new, status)
+
+
+def _advance(c: Carry, running, keep, accepted, status, t0, tn, tprev, tnext, y1, f1, coeffs) -> Carry:
+    """The carry after the step: lanes that stepped move on (accepted steps also move their state)."""
+    return c._replace(
+        tprev=jnp.where(running, tprev, c.tprev),
+        tnext=jnp.where(running, tnext, c.tnext),
+        y=jnp.where(accepted, y1, c.y),
+        f=jnp.where(accepted, f1, c.f),
+        seg_t0=jnp.where(accepted, t0, c.seg_t0),
+        seg_t1=jnp.where(accepted, tn, c.seg_t1),
+        coeffs=jnp.where(accepted, coeffs, c.coeffs),
+        steps=c.steps + running.astype(jnp.int32),
+        rejected=c.rejected + (running & ~keep).astype(jnp.int32),
+        status=status,
+    )
+
+
 def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq, angle: int, rtol, atol, max_steps,
             max_iters) -> Carry:
     """Runs at most `max_iters` loop iterations (one Dopri5 step in every running lane each).
@@ -244,24 +269,8 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq,
         accepted = running & keep
         coeffs = _dense_coeffs(ks, y0, y1, angle)
 
-        steps = c.steps + running.astype(jnp.int32)
-        y = jnp.where(accepted, y1, y0)
-        status = c.status
-        status = jnp.where(accepted & out_of_bounds(y1), Status.DIVERGED, status)
-        status = jnp.where((status == STATUS_RUNNING) & (tprev >= t1), Status.OK, status)
-        status = jnp.where(running & (status == STATUS_RUNNING) & (steps >= max_steps), Status.MAX_STEPS, status)
-        c = c._replace(
-            tprev=jnp.where(running, tprev, c.tprev),
-            tnext=jnp.where(running, tnext, c.tnext),
-            y=y,
-            f=jnp.where(accepted, f1, c.f),
-            seg_t0=jnp.where(accepted, t0, c.seg_t0),
-            seg_t1=jnp.where(accepted, tn, c.seg_t1),
-            coeffs=jnp.where(accepted, coeffs, c.coeffs),
-            steps=steps,
-            rejected=c.rejected + (running & ~keep).astype(jnp.int32),
-            status=jnp.where(running, status, c.status),
-        )
+        status = _status(c.status, running, accepted, out_of_bounds(y1), tprev, c.steps, t1, max_steps)
+        c = _advance(c, running, keep, accepted, status, t0, tn, tprev, tnext, y1, f1, coeffs)
         return c, it + 1
 
     carry, _ = jax.lax.while_loop(cond, body, (carry, jnp.zeros((), jnp.int32)))
