@@ -77,19 +77,39 @@ def _write_atomic(path: Path, write) -> None:
         raise
 
 
+META_NAMES = {"sweep": "sweep_meta.json", "risk": "risk_meta.json", "rollout": "rollout_meta.json"}
+"""The metadata file of each command's chunk store: the file names the run, and so the owner, of a store."""
+
+
+def _owner(meta_name: str) -> str:
+    """The entry point whose store keeps its metadata in `meta_name` ("sweep", "risk", "rollout")."""
+    return meta_name.removesuffix("_meta.json")
+
+
+def _refuse_foreign(out_dir: Path, meta_name: str) -> None:
+    """Refuses a store that holds another entry point's chunks (its metadata file), with or without overwrite:
+    a store belongs to one entry point, and `overwrite` never deletes another one's chunks."""
+    for other in META_NAMES.values():
+        if other != meta_name and (out_dir / other).exists():
+            raise ArgumentError("out_dir", str(out_dir), f"a chunk store of {_owner(meta_name)} (another directory)",
+                                f"it holds the chunks of {_owner(other)} ({other}); overwrite never replaces "
+                                "another entry point's store")
+
+
 def _open_out_dir(out_dir: Path, meta: dict, meta_name: str = "sweep_meta.json") -> None:
     """Creates a chunk store (or reopens one with the same settings `meta`, kept in `meta_name`).
 
     The chunk store is shared by `sweep` and `shimmy_jax.risk`; each names its own metadata file.
     """
     out_dir.mkdir(parents=True, exist_ok=True)
+    _refuse_foreign(out_dir, meta_name)
     meta_path = out_dir / meta_name
     if meta_path.exists():
         try:
             old = json.loads(meta_path.read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
-            raise ArgumentError("out_dir", str(out_dir), "a directory whose sweep_meta.json is readable",
-                                str(exc)) from None
+            raise ArgumentError("out_dir", str(out_dir), f"a directory whose {meta_name} is readable "
+                                "(delete the directory, or overwrite, to start over)", str(exc)) from None
         if old != meta:
             diff = sorted(k for k in set(old) | set(meta) if old.get(k) != meta.get(k))
             raise ArgumentError(
@@ -113,20 +133,29 @@ def _clear_out_dir(out_dir: Path, meta_name: str = "sweep_meta.json") -> None:
             path.unlink()
 
 
-def _acquire_lock(out_dir: Path):
+def _unwritable(out_dir: Path, exc: OSError) -> ArgumentError:
+    return ArgumentError("out_dir", str(out_dir), "a writable directory",
+                         f"{type(exc).__name__}: {exc.strerror or exc}")
+
+
+def _acquire_lock(out_dir: Path, what: str = "sweep"):
     """An exclusive lock on `out_dir/.sweep.lock`, held while the returned file stays open.
 
-    A second sweep pointed at the same directory is refused instead of interleaving its chunks.
+    A second run (`what`: sweep, risk or rollout) pointed at the same directory is refused instead of
+    interleaving its chunks; so is a directory where the lock cannot be written.
     """
     import fcntl
 
-    fh = open(out_dir / ".sweep.lock", "a+")  # noqa: SIM115 (kept open: it holds the lock)
+    try:
+        fh = open(out_dir / ".sweep.lock", "a+")  # noqa: SIM115 (kept open: it holds the lock)
+    except OSError as exc:
+        raise _unwritable(out_dir, exc) from None
     try:
         fcntl.flock(fh.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except OSError:
         fh.close()
-        raise ArgumentError("out_dir", str(out_dir), "a directory no other running sweep is writing to",
-                            "another sweep holds its lock (.sweep.lock): wait for it or use another"
+        raise ArgumentError("out_dir", str(out_dir), f"a directory no other running {what} is writing to",
+                            f"another {what} holds its lock (.sweep.lock): wait for it or use another"
                             " directory") from None
     return fh
 
@@ -144,12 +173,19 @@ def _open_store(out_path: Path, meta: dict, overwrite: bool, meta_name: str = "s
         raise ArgumentError("out_dir", str(out_path), "a directory (this path is a file)")
     if process_zero_only and jax.process_index() != 0:
         return None
-    out_path.mkdir(parents=True, exist_ok=True)
-    lock = _acquire_lock(out_path)  # first: released when `lock` is closed at the end (or collected)
     try:
+        out_path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise _unwritable(out_path, exc) from None
+    lock = _acquire_lock(out_path, _owner(meta_name))  # first: released when `lock` is closed at the end
+    try:
+        _refuse_foreign(out_path, meta_name)  # before `overwrite` deletes anything
         if overwrite:
             _clear_out_dir(out_path, meta_name)
-        _open_out_dir(out_path, meta, meta_name)
+        try:
+            _open_out_dir(out_path, meta, meta_name)
+        except OSError as exc:  # a directory where the lock exists but nothing can be written
+            raise _unwritable(out_path, exc) from None
     except BaseException:
         lock.close()
         raise
