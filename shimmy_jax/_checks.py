@@ -16,7 +16,8 @@ import numpy as np
 
 from ._errors import ArgumentError, ParameterError
 
-__all__ = ["check_arg", "check_int", "check_speed", "check_tolerances", "check_value", "parse_number", "MAX_MAGNITUDE"]
+__all__ = ["check_arg", "check_csv_columns", "check_psi0", "check_int",
+           "check_speed", "check_tolerances", "check_value", "parse_number", "MAX_MAGNITUDE"]
 
 
 MAX_MAGNITUDE = 1e15
@@ -155,3 +156,37 @@ def check_int(name, value, lo, hi=None, text=None):
     if bad or value < lo or (hi is not None and value > hi):
         raise ArgumentError(name, value, text or f"an integer >= {lo}" + ("" if hi is None else f" and <= {hi}"))
     return int(value)
+
+
+def check_csv_columns(path, name: str, columns: str, n: int = 2) -> None:
+    """Refuses a CSV file with a row of more than `n` values (`columns`): a column beyond them would be dropped.
+
+    Rows that cannot be read are left to the reader of the file, which names them.
+    """
+    import csv
+
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            for i, row in enumerate(csv.reader(fh)):
+                cells = [c for c in row if c.strip()]
+                if len(cells) > n:
+                    raise ArgumentError(name, f"{path}, row {i + 1}: {row!r}",
+                                        f"rows of {n} values ({columns}); a further column is not read")
+    except (OSError, UnicodeDecodeError):
+        return
+
+
+PSI0_MAX = math.pi / 2
+"""|psi0| below this: the torsion angle of every model stays within +-pi/2 (the models' bounds)."""
+
+
+def check_psi0(psi0, name: str = "psi0") -> np.ndarray:
+    """An initial torsion angle (rad, scalar or array): finite with |psi0| < pi/2, the models' range of psi."""
+    arr = check_arg(name, psi0, "real", "rad")
+    bad = np.abs(arr) >= PSI0_MAX
+    if bad.any():
+        value = float(arr[bad].flat[0]) if arr.ndim else float(arr)
+        raise ArgumentError(name, value, f"a finite angle with |value| < pi/2 = {PSI0_MAX:.6g} (unit rad): the "
+                            "models leave their bounds at |psi| = pi/2, so a run from there diverges at once",
+                            "outside the models' range of psi")
+    return arr

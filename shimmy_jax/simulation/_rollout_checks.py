@@ -12,7 +12,7 @@ import math
 import jax
 import numpy as np
 
-from .._checks import check_arg, check_tolerances
+from .._checks import check_arg, check_psi0, check_tolerances
 from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import model_and_params
@@ -60,8 +60,11 @@ def _check_profile_speeds(model: GearModel, profile: SpeedProfile, t_final: floa
                                 f"equations divide by V: end the profile at a speed {bound}, or shorten t_final "
                                 f"below {t_lo[i]:.6g} s" if positive else None)
         if hi[i] > model.max_speed:
-            raise ArgumentError("v0" if isinstance(profile, LinearSpeed) else "profile", float(hi[i]),
-                                f"speeds <= {model.max_speed:g} m/s for model '{model.name}'")
+            name = "profile"
+            if isinstance(profile, LinearSpeed):  # the top speed is v0, or v_end of a take-off run
+                v0 = np.broadcast_to(np.asarray(profile.v0, np.float64), lo.shape)[i]
+                name = "v_end" if hi[i] > v0 else "v0"
+            raise ArgumentError(name, float(hi[i]), f"speeds <= {model.max_speed:g} m/s for model '{model.name}'")
 
 
 def _checked_t_final(profile: SpeedProfile, t_final) -> float:
@@ -156,7 +159,7 @@ def check_rollout_args(params=None, profile=None, *, model=None, runway=None, re
     n_lanes = math.prod(shape)
     kept = _kept_lanes(keep, shape)
     chunk_size = _checked_chunk_size(model, chunk_size, n_lanes, n_save, len(kept), dt)
-    psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+    psi0 = float(check_psi0(psi0))
     threshold = float(check_arg("threshold", threshold, "positive", "rad"))
     if max_steps is None:
         max_steps = default_max_steps(t_final, rtol)

@@ -136,15 +136,24 @@ class RolloutResult(JsonResult):
                 w.writerow([repr(float(v)) for v in row])
         return path
 
+    def _label(self, i: int) -> str:
+        """The profile in words: a deceleration, a take-off run's acceleration, or a tabulated V(t)."""
+        a = float(self.decel_mps2[i])
+        if not math.isfinite(a):
+            return "speed profile" + (f" {i}" if self.decel_mps2.size > 1 else "")
+        return f"accel {-a:.4g} m/s^2" if a < 0 else f"decel {a:.4g} m/s^2"
+
     def summary(self) -> str:
         lines = []
-        for run in self.runs():
+        at_end = np.asarray(self.above_at_end).reshape(-1)
+        for n, (run, idx) in enumerate(zip(self.runs(), np.ndindex(self.status.shape))):
             def f(v, unit, scale=1.0):
                 return "never" if not math.isfinite(v) else f"{v * scale:.4g} {unit}"
-            lines.append(f"decel {run['decel_mps2']:.4g} m/s^2: max|psi| {f(run['max_amplitude_rad'], 'rad')}, "
+            decay = ("none: still above the threshold at the end" if at_end[n] else
+                     f"{f(run['t_decay_s'], 's')} at {f(run['v_decay_mps'], 'km/h', 3.6)}")
+            lines.append(f"{self._label(idx[0])}: max|psi| {f(run['max_amplitude_rad'], 'rad')}, "
                          f"onset {f(run['t_onset_s'], 's')} at {f(run['v_onset_mps'], 'km/h', 3.6)}, "
-                         f"decay {f(run['t_decay_s'], 's')} at {f(run['v_decay_mps'], 'km/h', 3.6)}, "
-                         f"status {run['status']}")
+                         f"decay {decay}, status {run['status']}")
         lines.append(f"compile {self.compile_s:.3g} s, run {self.run_s:.3g} s")
         return "\n".join(lines)
 

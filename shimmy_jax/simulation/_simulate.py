@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._checks import check_arg, check_tolerances
+from .._checks import check_arg, check_psi0, check_tolerances
 from .._errors import ArgumentError, SolverFailure
 from .._json import JsonResult
 from ..models import GearModel
@@ -236,7 +236,7 @@ def check_simulate_args(params=None, V=100 / 3.6, *, model=None, runway=None, t_
     # Saved states, derived outputs and times, each held about three times (device, host, file rows).
     grid = save_grid(t_final, dt_save, n_save, ts, bytes_per_sample=3 * 8 * (model.n_states + 2))
     if y0 is None:
-        psi0 = float(check_arg("psi0", psi0, "real", "rad"))
+        psi0 = float(check_psi0(psi0))
         y_init = model.initial_state(params, V, psi0)
     else:
         y_init = np.asarray(y0, dtype=np.float64)

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array, Float
 
-from .._checks import check_arg
+from .._checks import check_arg, check_csv_columns
 from .._errors import ArgumentError
 from ..models._runway import read_pairs
 
@@ -258,7 +258,8 @@ class TabulatedSpeed(SpeedProfile):
 
     @classmethod
     def from_csv(cls, path: str | Path) -> TabulatedSpeed:
-        """Reads a CSV of `t,V` rows (s, m/s); one optional header row is skipped."""
+        """Reads a CSV of `t,V` rows (s, m/s); one optional header row is skipped; a further column is refused."""
+        check_csv_columns(path, "speed profile", "t (s), V (m/s)")
         arr = read_pairs(path, "speed profile", "t,V", "t (s), V (m/s)")
         try:
             return cls.from_arrays(arr[:, 0], arr[:, 1])

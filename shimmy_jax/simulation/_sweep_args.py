@@ -13,7 +13,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from .._checks import check_arg, check_int, check_tolerances
+from .._checks import check_arg, check_int, check_psi0, check_tolerances
 from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import model_and_params
@@ -131,7 +131,7 @@ def _check_coverage(runway, speeds: np.ndarray, t_final: float) -> None:
 
 def _checked_psi0(psi0, strategy: str, keep) -> tuple[np.ndarray, bool]:
     """The disturbances as a 1-D float64 array, and whether several were given (a disturbance axis)."""
-    psi0_values = check_arg("psi0", psi0, "real", "rad")
+    psi0_values = check_psi0(psi0)
     if psi0_values.ndim > 1:
         raise ArgumentError("psi0", f"shape {psi0_values.shape}", "one value or a 1-D array of values (rad)")
     several = psi0_values.ndim == 1
