@@ -50,6 +50,7 @@ from .._errors import ArgumentError
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
 from ..models._params import Parameters
+from ..simulation._memory import memory_limit_bytes
 from ..simulation._settings import resolve_settings
 from ..simulation._sweep import SWEEP_DEFAULTS
 from ._risk_chunks import _ChunkSource, _open_store, _run_chunks, _settings, _Tally
@@ -59,7 +60,7 @@ from ._risk_samples import nominal
 from ._risk_stats import check_bins, wilson_interval
 from ._uncertain import Uncertain
 
-__all__ = ["risk", "MEASURES"]
+__all__ = ["risk", "check_risk_args", "MEASURES"]
 
 MEASURES = ("stability", "amplitude")
 DEFAULT_CHUNK = {"stability": 8192, "amplitude": 64}
@@ -148,6 +149,45 @@ def _check_devices(devices, measure, sweep_options) -> list:
     return devices
 
 
+def _check_chunk_memory(model, chunk_size, measure, v, uncertain, params) -> None:
+    """Refuses a chunk whose working memory would exceed `memory_limit_bytes()` (before any file or draw)."""
+    n = model.n_states
+    k = len(params.keys())
+    # stability: the linearised matrices (n_states^2) at the Chebyshev nodes of the Hessenberg reduction and
+    # their copies, taken as 64 n^2 floats, and the speed grid's verdicts; amplitude: the sweep's lanes
+    # (one run per speed: state, results, chunk rows, ~400 B) and the batch of sets.
+    per_sample = 8.0 * (64 * n * n + 4 * v.size + 2 * k) if measure == "stability" else \
+        400.0 * v.size + 8.0 * (2 * k + len(uncertain))
+    need, limit = chunk_size * per_sample, memory_limit_bytes()
+    if need > limit:
+        raise ArgumentError("chunk_size", chunk_size, f"a chunk needing at most {limit / 2**30:.3g} GiB (half of "
+                            f"this machine's memory): at most {int(limit // per_sample)} samples here",
+                            f"estimated {need / 2**30:.3g} GiB for {chunk_size} samples x {v.size} speeds")
+
+
+def check_risk_args(params, uncertain, speeds, *, model=None, samples=10_000, seed=0, measure="stability", limit=None,
+                    load_rule=False, sweep_options=None, chunk_size=None, target_ci=None, max_samples=10_000_000,
+                    bins=32, devices=None) -> tuple:
+    """Every argument of `risk` checked (the same refusals, before any file is touched or sample drawn).
+
+    Returns:
+        (params, uncertain, speeds, samples, seed, sweep_options, chunk_size, max_samples, bins, devices),
+        checked and filled in.
+    """
+    model = default_model(model)
+    params, uncertain = _check_sets(model, params, uncertain, load_rule)
+    v = _check_speeds(model, speeds)
+    samples = check_int("samples", samples, 1, MAX_SAMPLES)
+    seed = check_int("seed", seed, 0, 2**32 - 1)
+    sweep_options = _check_measure(measure, limit, sweep_options)
+    chunk_size = check_int("chunk_size", DEFAULT_CHUNK[measure] if chunk_size is None else chunk_size, 1)
+    _check_chunk_memory(model, chunk_size, measure, v, uncertain, params)
+    max_samples = _check_target(target_ci, max_samples, samples)
+    bins = check_bins(bins)  # here, not first in `_Tally`: a bad value must touch no file of `out_dir`
+    devices = _check_devices(devices, measure, sweep_options)
+    return params, uncertain, v, samples, seed, sweep_options, chunk_size, max_samples, bins, devices
+
+
 # ----- the run ------------------------------------------------------------------------------------
 @model_keyword
 def risk(
@@ -210,16 +250,10 @@ def risk(
         SweepInterrupted: on SIGINT; the finished chunks are kept in `out_dir`.
     """
     model = default_model(model)
-    params, uncertain = _check_sets(model, params, uncertain, load_rule)
-    v = _check_speeds(model, speeds)
-    samples = check_int("samples", samples, 1, MAX_SAMPLES)
-    seed = check_int("seed", seed, 0, 2**32 - 1)
-    sweep_options = _check_measure(measure, limit, sweep_options)
-    chunk_size = check_int("chunk_size", DEFAULT_CHUNK[measure] if chunk_size is None else chunk_size, 1)
-    max_samples = _check_target(target_ci, max_samples, samples)
-    bins = check_bins(bins)  # here, not first in `_Tally`: a bad value must touch no file of `out_dir`
-    devices = _check_devices(devices, measure, sweep_options)
-
+    params, uncertain, v, samples, seed, sweep_options, chunk_size, max_samples, bins, devices = check_risk_args(
+        params, uncertain, speeds, model=model, samples=samples, seed=seed, measure=measure, limit=limit,
+        load_rule=load_rule, sweep_options=sweep_options, chunk_size=chunk_size, target_ci=target_ci,
+        max_samples=max_samples, bins=bins, devices=devices)
     nom = nominal(params, uncertain, load_rule=load_rule)
     v_star = _worst_nominal_speed(model, nom, v) if measure == "stability" else None
     settings = _settings(model, params, uncertain, v, load_rule=load_rule, seed=seed, measure=measure, limit=limit,

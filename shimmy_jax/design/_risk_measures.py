@@ -64,6 +64,7 @@ def _chunk_amplitude(model, params, speeds, limit, sweep_options, devices=None):
     failed_other = (status != 0) & ~diverged
     unstable = (np.nan_to_num(amp, nan=0.0) > limit) | diverged | failed_other
     cap = float(model.bounds.get(model.angle, np.pi / 2))
-    margin = np.nanmax(np.where(diverged, cap, np.where(np.isfinite(amp), amp, np.nan)), axis=1) \
+    # fmax ignores NaN like nanmax, and gives NaN for a sample whose every run failed, without a warning
+    margin = np.fmax.reduce(np.where(diverged, cap, np.where(np.isfinite(amp), amp, np.nan)), axis=1) \
         if amp.size else np.zeros(0)
     return unstable, margin, np.any(failed_other, axis=1)

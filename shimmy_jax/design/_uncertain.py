@@ -39,6 +39,10 @@ KINDS = {
 }
 """Distribution kinds and the names of their arguments, in order."""
 
+MAX_OUTSIDE = 1e-12
+"""The largest accepted probability that one draw of a normal or lognormal leaves the key's valid range:
+10^9 samples (the most one run draws) then meet such a draw with probability 1e-3 at most."""
+
 _ACCEPTED = ("KEY=uniform:LO:HI, KEY=normal:MEAN:STD, KEY=lognormal:MEDIAN:SIGMA (SIGMA of ln KEY) or "
              "KEY=truncnormal:MEAN:STD:LO:HI, numbers in SI units, e.g. C_psi=uniform:10:20")
 
@@ -142,6 +146,15 @@ class Uncertain:
         """Refuses an unknown key, or a bounded support outside the key's valid range (before any draw)."""
         params_cls.check_key(self.key)
         info = params_cls.INFO[self.key]
+        p_out = self.outside_probability(params_cls)
+        if p_out > MAX_OUTSIDE:  # an unbounded distribution that would stop a run at some sample
+            a0, a1 = self.args
+            fix = (f"truncate it, {self.key}=truncnormal:{a0:g}:{a1:g}:LO:HI with LO and HI inside the range"
+                   if self.kind == "normal" else "use a smaller SIGMA, or a truncnormal")
+            raise ParameterError(self.key, self.spec(), f"a distribution inside the valid range of {self.key}",
+                                 message=f"uncertain {self.spec()}: a draw leaves the valid range of {self.key} "
+                                         f"with probability {p_out:.3g} (about one sample in {1 / p_out:.3g}), which "
+                                         f"would stop the run there (draws are never clipped): {fix}")
         lo, hi = self.support
         for end in (lo, hi):
             if math.isfinite(end) and self.kind in ("uniform", "truncnormal"):
@@ -152,6 +165,24 @@ class Uncertain:
                                          message=f"uncertain {self.spec()}: its range reaches {self.key} = {end:.6g}, "
                                                  f"which is not accepted ({exc.reason}); accepted: {exc.accepted}"
                                          ) from None
+
+    def outside_probability(self, params_cls: type[Parameters]) -> float:
+        """The probability that one draw falls outside the key's valid range (0 for a support inside it)."""
+        info = params_cls.INFO[self.key]
+        lo = info.low if info.low is not None else (0.0 if info.kind in ("positive", "nonnegative") else -math.inf)
+        hi = math.inf if info.high is None else info.high
+        if info.kind.startswith("open:"):
+            lo, hi = max(lo, float(info.kind.split(":")[1])), min(hi, float(info.kind.split(":")[2]))
+        if self.kind == "normal":
+            m, sd = self.args
+            return float(_ndtr((lo - m) / sd)) + float(_ndtr((m - hi) / sd)) if math.isfinite(lo) or \
+                math.isfinite(hi) else 0.0
+        if self.kind == "lognormal":
+            med, sig = self.args
+            below = float(_ndtr((math.log(lo) - math.log(med)) / sig)) if lo > 0 else 0.0
+            above = float(_ndtr((math.log(med) - math.log(hi)) / sig)) if math.isfinite(hi) else 0.0
+            return below + above
+        return 0.0
 
     def values(self, u, params_cls: type[Parameters], first_sample: int = 0) -> np.ndarray:
         """Draws for uniforms `u`, each checked against the key's valid range (refused, never clipped).

@@ -95,11 +95,17 @@ def test_unknown_key_and_range_outside_valid_range():
 
 
 def test_draw_outside_range_is_refused_not_clipped(calibrated):
-    d = parse_uncertain(["C_psi=normal:15:10"], P)  # C_psi < 0 with probability 7 %
+    """A normal that reaches outside the key's range is refused up front with the probability of a bad draw
+    (C_psi < 0 with probability Phi(-1.5) = 0.0668 for normal:15:10; a run used to stop at its first one)."""
+    with pytest.raises(ParameterError) as exc:
+        parse_uncertain(["C_psi=normal:15:10"], P)
+    assert exc.value.key == "C_psi" and "0.0668" in str(exc.value) and "truncnormal" in str(exc.value)
+    parse_uncertain(["C_psi=normal:15:1"], P)  # Phi(-15) ~ 4e-51: accepted
+    # A distribution built past the parser is refused by `risk` the same way, before any draw.
+    d = [Uncertain("C_psi", "normal", (15.0, 10.0))]
     with pytest.raises(ParameterError) as exc:
         risk(calibrated, d, [20.0], samples=500, chunk_size=500, progress=False, model=MODEL)
-    assert exc.value.key == "C_psi" and exc.value.value < 0
-    assert "C_psi = -" in str(exc.value) and "never clipped" in str(exc.value) and "sample" in str(exc.value)
+    assert exc.value.key == "C_psi" and "0.0668" in str(exc.value)  # risk checks before its first draw
 
 
 def test_distribution_moments():
