@@ -211,7 +211,10 @@ class CalibrationResult:
         return json.dumps(self.to_json_dict())
 
 
-def _rows(model, params, cases, v_min, v_max, with_amplitude):
+def _rows(model, params, cases, v_min, v_max, with_amplitude, fitted_amplitudes=None):
+    """The residual rows of every target; an amplitude row is marked fitted when the fit used it
+    (`fitted_amplitudes`, default `with_amplitude`), not merely because it was evaluated."""
+    fitted_amplitudes = with_amplitude if fitted_amplitudes is None else fitted_amplitudes
     rows, evals = [], []
     for case in cases:
         ev = evaluate_case(model, params, case, v_min, v_max, with_amplitude)
@@ -227,10 +230,30 @@ def _rows(model, params, cases, v_min, v_max, with_amplitude):
         if case.amplitude_rad is not None:
             a = ev["amplitude_rad"]
             rows.append({"case": case.name, "quantity": f"amplitude @{case.amplitude_speed_mps * 3.6:.4g} km/h [rad]",
-                         "target": case.amplitude_rad, "model": a, "fitted": with_amplitude,
+                         "target": case.amplitude_rad, "model": a, "fitted": bool(fitted_amplitudes),
                          "residual": None if a is None else (a - case.amplitude_rad) / case.amplitude_rad,
                          "weight": case.weight, "note": ev["note"]})
     return rows, evals
+
+
+def _check_reachable(model, cases, free, v_min, v_max) -> None:
+    """Refuses targets no fit can reach, before any scan: a critical or amplitude speed outside the scan
+    (v_min, v_max) or the model's speeds, and a bound of a free key outside the key's accepted range."""
+    from .._checks import check_value
+
+    top = min(v_max, model.max_speed)
+    for case in cases:
+        amp = () if case.amplitude_speed_mps is None else (case.amplitude_speed_mps,)
+        for v in (*case.critical_speeds_mps, *amp):
+            if not v_min < v < top:
+                raise ArgumentError("targets", f"case {case.name}: {v * 3.6:.6g} km/h ({v:.6g} m/s)",
+                                    f"target speeds inside the scan, v_min = {v_min:g} < V < {top:g} m/s "
+                                    f"({top * 3.6:.6g} km/h; v_max, or the top speed of model '{model.name}')",
+                                    "a critical speed there can never be found")
+    for k, bounds in free.items():
+        info = model.Params.INFO[k]
+        for b in bounds:
+            check_value(k, b, info.kind, info.unit, info.low, info.high)
 
 
 @model_keyword
@@ -276,6 +299,7 @@ def calibrate(
         v = float(getattr(base, k))
         if not lo <= v <= hi:
             raise ArgumentError(k, v, f"a start value inside its bounds [{lo:g}, {hi:g}]")
+    _check_reachable(model, cases, free, v_min, v_max)
     start = {k: float(getattr(base, k)) for k in keys}
     for case in cases:
         # The Hopf-speed residuals linearise at model.equilibrium(); check that it is exact here.
@@ -331,7 +355,7 @@ def calibrate(
                    f"{steps} steps in {attempt + 1} run(s)")
         if moved < 1e-6:
             break
-    rows, _ = _rows(model, params, cases, v_min, v_max, with_amplitude=True)
+    rows, _ = _rows(model, params, cases, v_min, v_max, with_amplitude=True, fitted_amplitudes=fit_amplitudes)
     res = [r["residual"] * r["weight"] for r in rows if r["residual"] is not None
            and (fit_amplitudes or not r["quantity"].startswith("amplitude"))]
     fitted = {k: float(getattr(params, k)) for k in keys}

@@ -154,6 +154,11 @@ class RolloutTuneResult:
     log: list
     params: Parameters
 
+    @property
+    def feasible(self) -> bool:
+        """Whether `C_psi` keeps the peak within the bound: a design, even where the bracket is not narrow."""
+        return bool(self.peak_rad <= self.amplitude_rad)
+
     def to_json_dict(self) -> dict:
         return {"C_psi": self.C_psi, "peak_rad": self.peak_rad, "amplitude_rad": self.amplitude_rad,
                 "evaluations": len(self.log), "converged": self.converged}

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .._checks import check_arg
+from .._checks import check_arg, check_value
 from .._errors import ParameterError
 from ..models import GearModel
 from ..models._convention import default_model
@@ -155,7 +155,13 @@ def parse_free(obj: Mapping, model: GearModel, source: str = "free") -> dict:
         model.Params.check_key(key)
         if not (isinstance(b, (list, tuple)) and len(b) == 2):
             raise ParameterError(key, b, "[lower, upper] with 0 < lower < upper (SI)", f"in {source}")
-        lo, hi = (float(check_arg(key, x, "positive", model.Params.INFO[key].unit)) for x in b)
+        info = model.Params.INFO[key]  # each bound inside the key's accepted range (a fit cannot leave it)
+        try:
+            lo, hi = (float(check_arg(key, x, "positive", info.unit)) for x in b)
+            check_value(key, [lo, hi], info.kind, info.unit, info.low, info.high)
+        except ParameterError as exc:
+            raise ParameterError(key, b, exc.accepted, exc.reason, message=f"{source}: [free] {key} = {b!r}: a "
+                                 f"bound is not accepted ({exc.reason}); accepted: {exc.accepted}") from None
         if not lo < hi:
             raise ParameterError(key, b, "[lower, upper] with 0 < lower < upper (SI)", f"in {source}")
         out[key] = (lo, hi)

@@ -89,10 +89,11 @@ class Parameters(eqx.Module):
         """Raises `ParameterError` for an unknown key, suggesting the nearest valid one."""
         if key in cls.INFO:
             return
-        near = difflib.get_close_matches(key, cls.INFO, n=1, cutoff=0.5)
+        # Case first (C_PSI is C_psi, not the nearer-spelled C_t), then spelling, compared in lower case.
+        lowered = {k.lower(): k for k in cls.INFO}
+        near = [lowered[key.lower()]] if key.lower() in lowered else []
         if not near:
-            lowered = {k.lower(): k for k in cls.INFO}
-            near = [lowered[key.lower()]] if key.lower() in lowered else []
+            near = [lowered[m] for m in difflib.get_close_matches(key.lower(), lowered, n=1, cutoff=0.5)]
         hint = f"did you mean '{near[0]}'? " if near else ""
         accepted = f"one of: {', '.join(cls.INFO)}"
         raise ParameterError(
