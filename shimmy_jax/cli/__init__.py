@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+import warnings
 
 from .. import _interrupts
 from .._errors import ShimmyError, Terminated
@@ -31,6 +32,7 @@ from ._common import (
     write_json,
     write_text,
 )
+from ._outdir import _PREPARED, discard_prepared
 
 __all__ = ["main", "run", "build_parser", "study_script"]
 
@@ -143,6 +145,9 @@ def build_parser() -> argparse.ArgumentParser:
                              help="do not use JAX's persistent compilation cache (default: compiled code is kept "
                                   "under ~/.cache/shimmy_jax/jax, or $SHIMMY_JAX_CACHE_DIR, so that a second run "
                                   "starts warm)")
+        # Every option's default and flag, for `_common.refuse_given` (an option given where it does not apply).
+        command.set_defaults(_options={a.dest: (a.default, a.option_strings[-1]) for a in command._actions
+                                       if a.option_strings and a.dest != "help"})
     return parser
 
 
@@ -160,11 +165,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shimmy-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     restore = _interrupts.install()
+    _PREPARED.clear()
+    shown = warnings.showwarning
+    warnings.showwarning = _one_line_warning(args.command)
     try:
         rc = int(_interrupts.run_command(args.func, args) or 0)
         _interrupts.check()  # an interrupt that something on the way swallowed
         return rc
     except ShimmyError as exc:
+        discard_prepared()  # a refusal leaves no directory it made (nothing was written there)
         print(f"shimmy-jax {args.command}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt as exc:
@@ -174,7 +183,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shimmy-jax {args.command}: terminated (SIGTERM); " + (str(exc) or _KEPT), file=sys.stderr)
         return 143
     finally:
+        warnings.showwarning = shown
+        _PREPARED.clear()
         restore()
+
+
+def _one_line_warning(command: str):
+    """A warning of the library printed as one line, `shimmy-jax COMMAND: warning: ...` (no source line)."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"shimmy-jax {command}: warning: {message}", file=sys.stderr if file is None else file)
+
+    return show
 
 
 def run() -> None:

@@ -16,10 +16,12 @@ import numpy as np
 from .._errors import ArgumentError, ParameterError
 from .._json import plain
 from ..simulation._memory import memory_limit_bytes
+from ._outdir import discard_prepared, prepare_out, store_refusal
 
 __all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax",
            "load_model_and_params", "prepare_out", "atomic_path", "write_text", "dumps_json", "write_json",
-           "check_memory", "translate_errors", "one_cpu_device"]
+           "check_memory", "translate_errors", "one_cpu_device", "discard_prepared", "store_refusal", "given",
+           "refuse_given"]
 
 
 # ----- shared options ----------------------------------------------------------------------
@@ -64,6 +66,21 @@ def _devices_count(args) -> int | None:
     return n
 
 
+def given(args, dest: str) -> bool:
+    """Whether option `dest` was given a value other than its default (on the command line)."""
+    options = getattr(args, "_options", None) or {}
+    return dest in options and getattr(args, dest, None) != options[dest][0]
+
+
+def refuse_given(args, dests, accepted: str) -> None:
+    """The one check of options that do not apply: the first of `dests` given (not at its default) is refused,
+    naming its flag and value, with `accepted` saying when it applies (e.g. "only with --runway rough")."""
+    options = getattr(args, "_options", None) or {}
+    for dest in dests:
+        if given(args, dest):
+            raise ArgumentError(options[dest][1], getattr(args, dest), accepted)
+
+
 def cache_dir() -> Path:
     """The directory of JAX's persistent compilation cache for the command line."""
     base = os.environ.get("SHIMMY_JAX_CACHE_DIR")
@@ -87,7 +104,10 @@ def configure_jax(args) -> None:
     from jax._src import xla_bridge
 
     if not xla_bridge.backends_are_initialized():
-        jax.config.update("jax_num_cpu_devices", n or os.cpu_count() or 1)
+        # Never more CPU devices than cores: more only share the same cores (8 on 2 cores made a 0.27 s
+        # rollout take 23.6 s), and a larger --devices is refused on CPU by `sweep_devices`.
+        cores = os.cpu_count() or 1
+        jax.config.update("jax_num_cpu_devices", min(n, cores) if n else cores)
     elif n is not None and jax.default_backend() == "cpu" and len(jax.devices()) < n:
         raise ArgumentError("--devices", n, f"at most {len(jax.devices())} (JAX started with that many CPU devices "
                             "before this command: set jax_num_cpu_devices before JAX starts)")
@@ -109,6 +129,11 @@ def sweep_devices(args):
     if n is None:
         return None
     devices = jax.devices()
+    if jax.default_backend() == "cpu":
+        cores = min(len(devices), os.cpu_count() or 1)
+        if n > cores:
+            raise ArgumentError("--devices", n, f"at most {cores} on this machine's CPU (one device per core: more "
+                                "devices only share the same cores and slow the run down)")
     if n > len(devices):
         raise ArgumentError("--devices", n, f"at most {len(devices)} ({jax.default_backend()} devices here)")
     return devices[:n]
@@ -153,7 +178,7 @@ def _load_model_and_params(args):
     if args.params:
         params = model.Params.from_toml(args.params, base=params)
         _refuse_batches(params, args.params)
-        _warn_unused_uncertain(args)
+        params = _uncertain_medians(args, model, params)
     params = params.replace(**model.Params.parse_overrides(args.set))
     if args.load_rule:
         if not hasattr(params, "with_load_rule"):
@@ -162,16 +187,33 @@ def _load_model_and_params(args):
     return model, params
 
 
-def _warn_unused_uncertain(args) -> None:
-    """A parameter file's [uncertain] table is read by `risk` and `tune-damper --max-risk` only: any other
-    command runs the nominal values, and says so rather than ignore the table silently."""
-    if args.command == "risk" or (args.command == "tune-damper" and getattr(args, "max_risk", None) is not None):
-        return
+def _uncertain_medians(args, model, params):
+    """`params` with every key of the --params file's [uncertain] table at its median: the nominal gear.
+
+    A key the file also sets to a number must agree with the median (else which one is nominal is unclear:
+    refused). `risk` and `tune-damper --max-risk` draw from the table; any other command runs the nominal
+    set, and says so rather than ignore the table silently.
+    """
+    from ..design._uncertain import uncertain_from_toml
+
+    dists = uncertain_from_toml(args.params, model.Params, option="--params")
+    if not dists:
+        return params
     with open(args.params, "rb") as fh:
         data = tomllib.load(fh)
-    if data.get("uncertain"):
+    given = data.get("parameters", data)
+    for d in dists:
+        if d.key in given and not np.isclose(float(np.asarray(getattr(params, d.key))), d.median, rtol=1e-9, atol=0):
+            raise ParameterError(d.key, given[d.key], f"{d.median:.6g} (the median of its [uncertain] distribution "
+                                 f"{d.spec()}) or no value", f"in {args.params}: the file gives {d.key} both a "
+                                 "value and a distribution; the nominal value of an uncertain key is its median")
+    params = params.replace(**{d.key: d.median for d in dists})
+    if not (args.command == "risk" or (args.command == "tune-damper" and getattr(args, "max_risk", None) is not None)):
+        medians = ", ".join(f"{d.key} = {d.median:.6g}" for d in dists)
         print(f"shimmy-jax {args.command}: warning: the [uncertain] table of {args.params} is read only by "
-              "`risk` and `tune-damper --max-risk`; this command runs the nominal values", file=sys.stderr)
+              f"`risk` and `tune-damper --max-risk`; this command runs the nominal values (every uncertain key "
+              f"at its median: {medians})", file=sys.stderr)
+    return params
 
 
 def _refuse_batches(params, source: str) -> None:
@@ -186,36 +228,6 @@ def _refuse_batches(params, source: str) -> None:
             raise ParameterError(key, value.tolist(), "a single number (SI units)",
                                  f"in {source}: the command line runs one parameter set; batches of sets "
                                  "are a library feature (Parameters.from_dict with arrays)")
-
-
-def prepare_out(out: str | None, names: list[str], force: bool, option: str = "--out") -> Path:
-    """Creates DIR, checks that it is writable, and refuses to overwrite `names` in it unless `force`.
-
-    Called after every other option has been checked and before anything is computed, so that a
-    bad output directory fails at once instead of after a solve.
-    """
-    if out is None or not str(out).strip():
-        raise ArgumentError(option, out, "a directory path (not empty; use '.' for the current directory)")
-    path = Path(out)
-    if path.exists() and not path.is_dir():
-        raise ArgumentError(option, out, "a directory (this path is a file)")
-    existing = [n for n in names if (path / n).exists()]
-    if existing and not force:
-        raise ArgumentError(option, out, "a directory without earlier results, or add --force",
-                            f"would overwrite {', '.join(existing)}")
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ArgumentError(option, out, "a directory that can be created",
-                            f"{type(exc).__name__}: {exc.strerror or exc}") from None
-    try:
-        fd, probe = tempfile.mkstemp(dir=path, prefix=".shimmy-jax-probe-")
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as exc:
-        raise ArgumentError(option, out, "a writable directory",
-                            f"{type(exc).__name__}: {exc.strerror or exc}") from None
-    return path
 
 
 @contextlib.contextmanager
@@ -285,7 +297,8 @@ def dumps_json(obj, **kw) -> str:
 
 def finish_tuning(args, result, out, obj: dict, *, wrote_inline: bool = False) -> int:
     """The end of every `tune-damper` objective: `obj` as JSON with --json, else the summary and where the
-    files went; exit status 1, with the reason on stderr, for a design that did not converge."""
+    files went; exit status 1, with the reason on stderr, for no design (not converged and not feasible); a
+    feasible design whose search stopped early exits 0 with a warning."""
     if args.json:
         print(dumps_json(obj))
     elif wrote_inline:
@@ -295,6 +308,9 @@ def finish_tuning(args, result, out, obj: dict, *, wrote_inline: bool = False) -
         if out is not None:
             print(f"wrote {out}/")
     if not result.converged:
+        if getattr(result, "feasible", False):  # a design that meets the bound, its bracket not narrowed
+            print(f"shimmy-jax tune-damper: warning: {result.message}", file=sys.stderr)
+            return 0
         print(f"shimmy-jax tune-damper: {result.message}", file=sys.stderr)
         return 1
     return 0

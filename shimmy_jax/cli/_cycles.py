@@ -31,9 +31,9 @@ def _cmd_cycles(args) -> int:
     v_min, v_max = check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
     if args.max_points < 3:  # continue_cycles' own limit, checked before the Hopf search
         raise ArgumentError("--max-points", args.max_points, "an integer >= 3")
-    from .._checks import parse_number
+    from .._checks import check_psi0, parse_number
 
-    psi0 = parse_number("--psi0", args.psi0, "real", "rad")
+    psi0 = float(check_psi0(parse_number("--psi0", args.psi0, "real", "rad"), "--psi0"))
     starts = None
     if args.start is not None:
         starts = [parse_number("--start", t.strip(), "positive", "m/s") for t in str(args.start).split(",")]
@@ -93,8 +93,9 @@ def _cmd_cycles(args) -> int:
             print(f"wrote {out}/")
     n_failed = sum(n.startswith("no cycle branch") for n in notes)
     if n_failed:
-        print(f"shimmy-jax cycles: {n_failed} of {len(starts)} branches could not be "
-              "started (see above)", file=sys.stderr)
+        reasons = "; ".join(n.removeprefix("no cycle branch found ") for n in notes if n.startswith("no cycle branch"))
+        print(f"shimmy-jax cycles: {n_failed} of {len(starts)} branches could not be started: {reasons}",
+              file=sys.stderr)
         return 1
     return 0
 

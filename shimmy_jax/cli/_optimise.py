@@ -16,6 +16,7 @@ from ._common import (
     finish_tuning,
     load_model_and_params,
     prepare_out,
+    refuse_given,
     translate_errors,
     write_json,
     write_text,
@@ -140,12 +141,10 @@ def _cmd_tune_risk(args, model, params) -> int:
     from ..design._risk_tune import tune_damper_risk
     from ._risk import load_uncertain
 
-    for opt, value, default in (("--fz-min", args.fz_min, None), ("--fz-max", args.fz_max, None),
-                                ("--margin", args.margin, 0.0), ("--free", args.free, "C_psi"),
-                                ("--k-min", args.k_min, None), ("--k-max", args.k_max, None)):
-        if value != default:
-            raise ArgumentError(opt, value, "not with --max-risk (make F_z uncertain instead of a load range; "
-                                "only C_psi is tuned)")
+    refuse_given(args, ("fz_min", "fz_max"), "not with --max-risk (make F_z uncertain instead of a load range)")
+    refuse_given(args, ("free", "k_min", "k_max"), "not with --max-risk (only C_psi is tuned)")
+    refuse_given(args, ("margin", "iterations"), "not with --max-risk (the design bounds the probability of "
+                 "shimmy, --max-risk, by a Monte Carlo bisection)")
     from .._checks import parse_number
 
     max_risk = parse_number("--max-risk", args.max_risk, "open:0:1")
@@ -176,6 +175,14 @@ def _cmd_tune_risk(args, model, params) -> int:
     return finish_tuning(args, r, out, data, wrote_inline=True)
 
 
+ROLLOUT_ONLY = ("amplitude", "decel", "accel", "v0_kmh", "v_end_kmh", "speed_profile", "t_final", "threshold",
+                "runway", "profile", "realisations", "sigma_r", "alpha_r", "n_harmonics", "dt_save", "psi0", "rtol",
+                "atol", "max_steps")
+"""The options of `tune-damper --objective rollout` (the speed profile, runway and solver of its runs)."""
+EIGEN_ONLY = ("v_min", "v_max", "margin", "iterations", "samples", "risk_criterion")
+"""The options of the eigenvalue objective (and of --max-risk) that the rollout objective does not read."""
+
+
 def _cmd_tune(args) -> int:
     import jax.numpy as jnp
 
@@ -190,12 +197,15 @@ def _cmd_tune(args) -> int:
                                                                                             args.uncertain[0])
             raise ArgumentError(flag, value, "only with --objective eigen (the risk design is on stability)")
 
+        refuse_given(args, ("threshold",), "not with --objective rollout (the design bounds the peak |psi| by "
+                     "--amplitude)")
+        refuse_given(args, EIGEN_ONLY, "only with --objective eigen (the rollout design has no speed range, "
+                     "margin, iterations or samples)")
         return cmd_tune_rollout(args)
-    for flag, value in (("--amplitude", args.amplitude), ("--decel", args.decel), ("--accel", args.accel),
-                        ("--v0-kmh", args.v0_kmh), ("--v-end-kmh", args.v_end_kmh),
-                        ("--speed-profile", args.speed_profile), ("--t-final", args.t_final)):
-        if value is not None:
-            raise ArgumentError(flag, value, "only with --objective rollout")
+    refuse_given(args, ROLLOUT_ONLY + (() if args.max_risk is not None else ("seed",)),
+                 "only with --objective rollout" + (" (--seed: or --max-risk)" if args.max_risk is None else ""))
+    if args.max_risk is None:
+        refuse_given(args, ("samples", "risk_criterion"), "only with --max-risk P (design under uncertainty)")
     model, params = load_model_and_params(args)
     if args.max_risk is not None:
         return _cmd_tune_risk(args, model, params)
@@ -246,7 +256,7 @@ def _cmd_calibrate(args) -> int:
     from importlib import resources
 
     from ..analysis._arguments import check_speed_range
-    from ..design._calibrate import calibrate
+    from ..design._calibrate import _check_reachable, calibrate
     from ..design._targets import load_targets
 
     model, params = load_model_and_params(args)
@@ -256,6 +266,8 @@ def _cmd_calibrate(args) -> int:
     if args.max_steps < 1:
         raise ArgumentError("--max-steps", args.max_steps, "an integer >= 1 (least-squares steps per restart)")
     check_speed_range(args.v_min, args.v_max, names=("--v-min", "--v-max"))
+    with translate_errors({"targets": "--targets"}):
+        _check_reachable(model, cases, free, args.v_min, args.v_max)  # before any file or scan
     files = ["calibration.json", "calibrated_params.toml"]
     out = prepare_out(args.out, files, args.force) if args.out is not None else None
     r = calibrate(

@@ -18,6 +18,8 @@ from ._common import (
     load_model_and_params,
     one_cpu_device,
     prepare_out,
+    refuse_given,
+    store_refusal,
     write_json,
     write_text,
 )
@@ -47,6 +49,11 @@ def load_uncertain(args, params_cls):
             raise ArgumentError("--uncertain", d.spec(), "a key not already in the [uncertain] table of --params",
                                 f"{d.key} is in {args.params}")
     out = dists + extra
+    overridden = [item.partition("=")[0].strip() for item in args.set] if args.command == "risk" else []
+    for d in out:
+        if d.key in overridden:  # the draws replace it: a --set of an uncertain key would be ignored
+            raise ArgumentError("--set", f"{d.key}=...", "keys that are not uncertain (the samples draw "
+                                f"{d.key} from {d.spec()}; its nominal value is the median)")
     if not out:
         raise ArgumentError("--uncertain", None, "at least one KEY=DIST (or an [uncertain] table in --params)")
     return out
@@ -108,19 +115,20 @@ _FLAGS = {"samples": "--samples", "seed": "--seed", "chunk_size": "--chunk-size"
           "atol": "--atol"}
 
 
-def _sweep_options(args) -> dict | None:
-    from types import SimpleNamespace
+AMPLITUDE_ONLY = ("runway", "profile", "t_final", "window", "rtol", "atol", "sigma_r", "alpha_r", "n_harmonics",
+                  "runway_seed")
+"""The options of the amplitude measure's runs: refused with --measure stability (no run is simulated)."""
 
+
+def _sweep_options(args) -> dict | None:
     from ._sweep import _check_window, _runway
 
     if args.measure != "amplitude":
-        for opt, value, default in (("--runway", args.runway, "flat"), ("--profile", args.profile, None),
-                                    ("--t-final", args.t_final, "3"), ("--window", args.window, "1")):
-            if value != default:
-                raise ArgumentError(opt, value, "only with --measure amplitude")
+        refuse_given(args, AMPLITUDE_ONLY, "only with --measure amplitude (--measure stability simulates no run)")
         return None
-    rw = _runway(SimpleNamespace(runway=args.runway, profile=args.profile, sigma_r=args.sigma_r,
-                                 alpha_r=args.alpha_r, n_harmonics=args.n_harmonics))
+    if args.n_harmonics < 1:
+        raise ArgumentError("--n-harmonics", args.n_harmonics, "an integer >= 1")
+    rw = _runway(args, seed="runway_seed")
     t_final = parse_number("--t-final", args.t_final, "positive", "s")
     window = parse_number("--window", args.window, "positive", "s")
     _check_window(t_final, window)
@@ -133,7 +141,8 @@ def _sweep_options(args) -> dict | None:
 
 def _cmd_risk(args) -> int:
     from ..analysis._arguments import check_speed_range
-    from ..design._risk import risk
+    from ..design._risk import check_risk_args, risk
+    from ..design._risk_samples import nominal
     from ..plot._base import save_figure
     from ..plot._risk import plot_risk
 
@@ -155,20 +164,19 @@ def _cmd_risk(args) -> int:
     elif args.limit is not None:
         raise ArgumentError("--limit", args.limit, "only with --measure amplitude")
     sweep_options = _sweep_options(args)
-    out = prepare_out(args.out, FILES, args.force)
+    devices = one_cpu_device(args)
     speeds = np.linspace(lo, hi, args.n_v)
+    kw = dict(samples=args.samples, seed=args.seed, measure=args.measure, limit=limit, load_rule=args.load_rule,
+              sweep_options=sweep_options, chunk_size=args.chunk_size, target_ci=target, max_samples=args.max_samples,
+              devices=devices, model=model)
     try:
-        result = risk(
-            params, dists, speeds, samples=args.samples, seed=args.seed, measure=args.measure, limit=limit,
-            load_rule=args.load_rule, sweep_options=sweep_options, chunk_size=args.chunk_size, target_ci=target,
-            max_samples=args.max_samples, out_dir=out / CHUNK_DIR, overwrite=args.force,
-            progress=not args.no_progress, devices=one_cpu_device(args), model=model,
-        )
+        check_risk_args(params, dists, speeds, **kw)  # every option, before any file
+        out = prepare_out(args.out, FILES, args.force, command="risk", resumable=True)
+        result = risk(params, dists, speeds, out_dir=out / CHUNK_DIR, overwrite=args.force,
+                      progress=not args.no_progress, **kw)
     except ArgumentError as exc:
         if exc.key == "out_dir":
-            locked = "lock" in (exc.reason or "")
-            raise ArgumentError("--out", args.out, exc.accepted + ("" if locked else "; or add --force to start over"),
-                                exc.reason) from None
+            raise store_refusal(exc, args) from None
         if exc.key in _FLAGS:
             raise ArgumentError(_FLAGS[exc.key], exc.value, exc.accepted, exc.reason) from None
         raise
@@ -190,7 +198,7 @@ def _cmd_risk(args) -> int:
                 "chunks_reused": result.chunks_reused}))
     with atomic_path(out / "risk.png") as tmp:
         save_figure(plot_risk(result), tmp)
-    write_text(out / "params.toml", params.to_toml())
+    write_text(out / "params.toml", nominal(params, dists, load_rule=args.load_rule).to_toml())
     if args.json:
         sys.stdout.write(dumps_json(data) + "\n")
     else:
@@ -199,6 +207,9 @@ def _cmd_risk(args) -> int:
         print(f"shimmy-jax risk: warning: --target-ci {target:g} not reached within --max-samples "
               f"{args.max_samples} (widest interval {result.widest_ci:.4g})", file=sys.stderr)
     if result.failed:
-        print(f"shimmy-jax risk: warning: {result.failed} of {result.samples} samples failed (counted as shimmying; "
-              "see risk.json)", file=sys.stderr)
+        every = result.failed == result.samples  # nothing was measured: no probability to report
+        print(f"shimmy-jax risk: {'error: every sample failed' if every else 'warning'}: {result.failed} of "
+              f"{result.samples} samples failed (counted as shimmying; see {out / 'risk.json'})", file=sys.stderr)
+        if every:
+            return 1
     return 0

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 
-from .._checks import parse_number
+from .._checks import check_psi0, parse_number
 from .._errors import ArgumentError
 from ._common import (
     add_devices_option,
@@ -16,6 +16,7 @@ from ._common import (
     load_model_and_params,
     one_cpu_device,
     prepare_out,
+    store_refusal,
     write_json,
     write_text,
 )
@@ -118,7 +119,8 @@ class translate:
             if isinstance(value, (int, float)):
                 value = value * 3.6
             accepted = accepted.replace("m/s", "m/s; the option is in km/h = 3.6 x m/s")
-        raise ArgumentError(FLAGS[exc.key], value, accepted, exc.reason) from None
+        reason = exc.reason.replace("histories: keep)", "histories: --keep)") if exc.reason else exc.reason
+        raise ArgumentError(FLAGS[exc.key], value, accepted, reason) from None
 
 
 def rollout_kwargs(args, model):
@@ -134,7 +136,7 @@ def rollout_kwargs(args, model):
     t_final = None if args.t_final is None else parse_number("--t-final", args.t_final, "positive", "s")
     return dict(model=model, runway=runway, realisations=realisations, seed=args.seed, t_final=t_final,
                 dt_save=parse_number("--dt-save", args.dt_save, "positive", "s"),
-                psi0=parse_number("--psi0", args.psi0, "real", "rad"),
+                psi0=float(check_psi0(parse_number("--psi0", args.psi0, "real", "rad"), "--psi0")),
                 threshold=parse_number("--threshold", args.threshold, "positive", "rad"),
                 rtol=parse_number("--rtol", args.rtol, "positive"), atol=parse_number("--atol", args.atol, "positive"),
                 max_steps=args.max_steps)
@@ -187,7 +189,7 @@ def _cmd_rollout(args) -> int:
     devices = one_cpu_device(args)
     with translate():
         checked = check_rollout_args(params, profile, keep=keep, chunk_size=args.chunk_size, **kw)  # before any file
-    out = prepare_out(args.out, FILES, args.force)
+    out = prepare_out(args.out, FILES, args.force, command="rollout")
     if not args.no_progress:
         print(f"shimmy-jax rollout: {n_runs} run(s) of {checked['t_final']:.4g} s in chunks of "
               f"{min(checked['chunk_size'], n_runs)} ...", file=sys.stderr, flush=True)
@@ -197,9 +199,7 @@ def _cmd_rollout(args) -> int:
                              overwrite=args.force, progress=not args.no_progress, devices=devices, **kw)
     except ArgumentError as exc:
         if exc.key == "out_dir":
-            locked = "lock" in (exc.reason or "")
-            raise ArgumentError("--out", args.out, exc.accepted + ("" if locked else "; or add --force to start over"),
-                                exc.reason) from None
+            raise store_refusal(exc, args) from None
         raise
     # The whole band (its Hopf edges), not only the part the run passes through.
     band = frozen_band(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import csv
 import sys
 
-from .._checks import parse_number
+from .._checks import check_psi0, parse_number
 from .._errors import ArgumentError
 from ._common import (
     add_devices_option,
@@ -15,6 +15,8 @@ from ._common import (
     dumps_json,
     load_model_and_params,
     prepare_out,
+    refuse_given,
+    store_refusal,
     sweep_devices,
     write_json,
     write_text,
@@ -74,17 +76,31 @@ def register(sub) -> None:
     p.set_defaults(func=_cmd_sweep)
 
 
-def _runway(args):
+ROUGH_ONLY = ("sigma_r", "alpha_r", "n_harmonics")
+"""The options of the random runway: refused on a flat or measured one (with the seed of its profiles)."""
+
+
+def _runway(args, seed: str | None = "seed"):
+    """The runway of the options; the options of the random runway (and `seed`, its PRNG seed) only with rough."""
+    from .._checks import check_csv_columns
     from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway
 
     if args.profile and args.runway != "measured":
         raise ArgumentError("--profile", args.profile, "only with --runway measured")
+    if args.runway != "rough":
+        refuse_given(args, ROUGH_ONLY + ((seed,) if seed else ()),
+                     f"only with --runway rough (the random runway; this run is on a {args.runway} one)")
     if args.runway == "flat":
         return FlatRunway()
     if args.runway == "measured":
         if not args.profile:
             raise ArgumentError("--profile", None, "a CSV file of distance,height with --runway measured")
-        return MeasuredRunway.from_csv(args.profile)
+        try:
+            check_csv_columns(args.profile, "runway profile", "distance,height")
+            return MeasuredRunway.from_csv(args.profile)
+        except ArgumentError as exc:  # the file and the row, as --profile
+            value = exc.value if str(args.profile) in str(exc.value) else f"{args.profile}: {exc.key} {exc.value!r}"
+            raise ArgumentError("--profile", value, exc.accepted, exc.reason) from None
     return RoughRunway(sigma_r=parse_number("--sigma-r", args.sigma_r, "positive", "m"),
                        alpha_r=parse_number("--alpha-r", args.alpha_r, "positive", "rad/m"),
                        n_harmonics=args.n_harmonics)
@@ -115,7 +131,7 @@ def _psi0_list(text: str):
     parts = [t.strip() for t in str(text).split(",")]
     if len(parts) > 1 and any(not t for t in parts):
         raise ArgumentError("--psi0", text, "a number or a comma list of numbers in rad, e.g. 0.001,0.01")
-    values = [parse_number("--psi0", t, "real", "rad") for t in parts]
+    values = [float(check_psi0(parse_number("--psi0", t, "real", "rad"), "--psi0")) for t in parts]
     return values[0] if len(values) == 1 else np.asarray(values)
 
 
@@ -166,11 +182,13 @@ def _cmd_sweep(args) -> int:
     _check_window(t_final, window)
     rtol = parse_number("--rtol", args.rtol, "positive")
     atol = parse_number("--atol", args.atol, "positive")
-    out = prepare_out(args.out, FILES, args.force)
+    devices = sweep_devices(args)
+    out = prepare_out(args.out, FILES, args.force, command="sweep")
     chunks = out / CHUNK_DIR  # --force starts over there, once the sweep holds the directory's lock
 
     speeds = np.linspace(v_min, v_max, args.n_v)
-    result = _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks)
+    result = _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks,
+                        devices)
     data = _write_results(out, result, params, several, level, save_figure=save_figure,
                           plot_amplitude_vs_speed=plot_amplitude_vs_speed)
     if args.json:
@@ -208,7 +226,8 @@ def _threshold_level(args, psi0, several: bool) -> float | None:
     return level
 
 
-def _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks):
+def _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks,
+               devices):
     """The library sweep, its argument errors renamed to the command-line options."""
     from ..simulation._sweep import DEFAULT_STRATEGY, sweep
 
@@ -217,13 +236,11 @@ def _run_sweep(args, model, params, speeds, runway, realisations, t_final, windo
                      window=window, psi0=psi0, rtol=rtol, atol=atol,
                      strategy=args.strategy or DEFAULT_STRATEGY, chunk_size=args.chunk_size,
                      out_dir=chunks, overwrite=args.force, progress=not args.no_progress,
-                     devices=sweep_devices(args))
+                     devices=devices)
     except ArgumentError as exc:
         # Name the command-line options rather than the Python arguments.
-        if exc.key == "out_dir":
-            locked = "lock" in (exc.reason or "")  # --force never takes over a running sweep
-            raise ArgumentError("--out", args.out, exc.accepted + ("" if locked else "; or add --force to start over"),
-                                exc.reason) from None
+        if exc.key == "out_dir":  # --force never takes over a running sweep
+            raise store_refusal(exc, args) from None
         flags = {"t_final": "--t-final", "window": "--window", "psi0": "--psi0", "rtol": "--rtol", "atol": "--atol",
                  "chunk_size": "--chunk-size", "seed": "--seed", "realisations": "--realisations",
                  "speeds": "--v-min/--v-max"}
