@@ -54,7 +54,7 @@ def _cmd_simulate(args) -> int:
     with translate_errors(_SIMULATE_FLAGS, speed_flag="--speed-kmh"):
         check_simulate_args(params, speed_kmh / 3.6, **kw)  # every option, before any file or solve
     files = ["timeseries.csv", "time_response.png", "params.toml", "summary.json"]
-    out = prepare_out(args.out, files, args.force)
+    out = prepare_out(args.out, files, args.force, command=args.command)
     with translate_errors(_SIMULATE_FLAGS, speed_flag="--speed-kmh"):
         result = simulate(params, speed_kmh / 3.6, throw=False, **kw)
     with atomic_path(out / "timeseries.csv") as tmp:

@@ -41,7 +41,7 @@ def _cmd_cycles(args) -> int:
             if not v_min < v < v_max:
                 raise ArgumentError("--start", v, f"speeds with --v-min = {v_min:g} < speed < --v-max = {v_max:g}")
     files = ["bifurcation.png", "cycles.csv", "cycles.json"]
-    out = prepare_out(args.out, files, args.force) if args.out is not None else None
+    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
     report = critical_speeds(params, v_min, v_max, model=model).report()
     hopf = [(c["speed_mps"], 1.0 / c["frequency_hz"]) for c in report.crossings if c["frequency_hz"] > 0]
     branches, notes = [], []

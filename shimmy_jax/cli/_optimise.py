@@ -40,7 +40,7 @@ def _cmd_sensitivity(args) -> int:
     settings = AmplitudeSettings(t_final=args.t_final, window=args.window,
                                  measure="smooth" if args.measure == "cycle" else args.measure)
     files = ["sensitivity.png", "sensitivity.json"]
-    out = prepare_out(args.out, files, args.force) if args.out is not None else None
+    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
     if args.measure == "cycle":
         amp, d_amp, run_s, compile_s = _cycle_sensitivity(model, params, speed)
         what = "limit-cycle amplitude (largest |psi| on the periodic orbit)"
@@ -159,7 +159,8 @@ def _cmd_tune_risk(args, model, params) -> int:
         check_speed_range(args.v_min, args.v_max)
         if not 0 < args.c_min < args.c_max:
             raise ArgumentError("c_bounds", (args.c_min, args.c_max), "0 < lower < upper (N m s/rad)")
-    out = prepare_out(args.out, ["tuning_risk.json", "tuned_params.toml"], args.force) if args.out else None
+    out = prepare_out(args.out, ["tuning_risk.json", "tuned_params.toml"], args.force,
+                      command=args.command) if args.out else None
     with translate_errors(flags):
         r = tune_damper_risk(
             params, dists, args.v_min, args.v_max, max_risk=max_risk, samples=args.samples, seed=args.seed,
@@ -222,7 +223,7 @@ def _cmd_tune(args) -> int:
         check_tune_args(model, params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
                         c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations)
     files = ["tuning.png", "tuning_log.csv", "tuning.json", "tuned_params.toml"]
-    out = prepare_out(args.out, files, args.force) if args.out is not None else None
+    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
     with translate_errors(_TUNE_FLAGS):
         r = tune_damper(
             params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
@@ -269,7 +270,7 @@ def _cmd_calibrate(args) -> int:
     with translate_errors({"targets": "--targets"}):
         _check_reachable(model, cases, free, args.v_min, args.v_max)  # before any file or scan
     files = ["calibration.json", "calibrated_params.toml"]
-    out = prepare_out(args.out, files, args.force) if args.out is not None else None
+    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
     r = calibrate(
         params, cases, free, fit_amplitudes=not args.no_amplitudes, v_min=args.v_min, v_max=args.v_max,
         max_steps=args.max_steps, model=model,

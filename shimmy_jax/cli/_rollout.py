@@ -265,7 +265,7 @@ def cmd_tune_rollout(args) -> int:
         psi0 = abs(kw["psi0"])
         if amplitude <= psi0:
             raise ArgumentError("--amplitude", amplitude, f"an amplitude > |--psi0| = {psi0:g} rad")
-        out = prepare_out(args.out, files, args.force) if args.out is not None else None
+        out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
         with translate():
             r = tune_damper_rollout(params, profile, amplitude, model=model, c_bounds=(args.c_min, args.c_max), **kw)
     except ArgumentError as exc:

@@ -85,7 +85,7 @@ def _cmd_stability(args) -> int:
     out = None
     if args.out is not None:
         files = ["stability.json", "root_locus.png", "stability_map.png", "params.toml"]
-        out = prepare_out(args.out, files, args.force)
+        out = prepare_out(args.out, files, args.force, command=args.command)
     result = st.critical_speeds(params, v_min, v_max, n_grid=n_grid, model=model)
     report = result.report()
     sens = []
@@ -179,7 +179,7 @@ def _cmd_stability_map(args) -> int:
             raise ArgumentError("--speed", None, "a speed > 0 m/s when neither --x nor --y is speed")
         speed = parse_number("--speed", args.speed, "positive", "m/s")
     out = prepare_out(args.out, ["stability_map.csv", "stability_map.png", "summary.json", "params.toml"],
-                      args.force)
+                      args.force, command=args.command)
     xs, ys = np.linspace(x_lo, x_hi, nx), np.linspace(y_lo, y_hi, ny)
     load_rule = False if args.fixed_load else None
     smap = st.stability_map(params, args.x, xs, args.y, ys, speed=speed, load_rule=load_rule, model=model)

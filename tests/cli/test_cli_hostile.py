@@ -99,7 +99,8 @@ def test_simulate_failed_solve_strict_json(tmp_path, capsys):
     summary = _strict_loads((out / "summary.json").read_text())
     assert summary["status"] == "max_steps" and summary["max_abs_psi_rad"] is None and "stopped" in summary["note"]
     assert "inf" not in (out / "timeseries.csv").read_text()
-    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporaries left
+    # no temporaries left (the owner record of the directory is no temporary)
+    assert not [p for p in out.iterdir() if p.name.startswith(".") and p.name != ".shimmy-jax-command"]
 
 
 @settings(max_examples=200, **SETTINGS)

@@ -507,3 +507,18 @@ def test_normal_on_a_positive_key_refused_with_its_probability(capsys):
     abort at sample 11897): refused up front, naming it and suggesting the truncated normal."""
     rc = main(["risk", "--uncertain", "C_psi=normal:15:4", "--samples", "20000"])
     _one_line_error(rc, capsys.readouterr().err, "C_psi=normal", "8.84e-05", "truncnormal")
+
+
+def test_every_command_records_and_checks_its_directory(tmp_path, capsys):
+    """Not only the chunked commands: `simulate` records its directory, and `stability --force` there is refused
+    with simulate's files untouched; `simulate` itself may replace its own results with --force."""
+    out = tmp_path / "s"
+    argv = ["simulate", "--t-final", "0.05", "--out", str(out)]
+    assert main(argv) == 0
+    capsys.readouterr()
+    assert json.loads((out / ".shimmy-jax-command").read_text()) == {"command": "simulate"}
+    before = (out / "params.toml").read_bytes()
+    _one_line_error(main(["stability", "--set", "C_psi=1", "--force", "--out", str(out)]), capsys.readouterr().err,
+                    "--out", "shimmy-jax simulate")
+    assert (out / "params.toml").read_bytes() == before
+    assert main([*argv, "--force"]) == 0
