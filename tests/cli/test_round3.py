@@ -297,7 +297,7 @@ def test_measured_runway_errors_name_profile_and_file(tmp_path, capsys):
 @pytest.mark.slow
 def test_calibrate_no_amplitudes_marks_amplitudes_unfitted(capsys):
     assert main(["calibrate", "--set", "K_psi=20000", "--set", "C_psi=15", "--no-amplitudes", "--json"]) in (0, 1)
-    rows = json.loads(capsys.readouterr().out)["rows"]
+    rows = json.loads(capsys.readouterr().out)["targets"]
     amps = [r for r in rows if r["quantity"].startswith("amplitude")]
     assert amps and all(r["fitted"] is False for r in amps)
 
@@ -522,3 +522,20 @@ def test_every_command_records_and_checks_its_directory(tmp_path, capsys):
                     "--out", "shimmy-jax simulate")
     assert (out / "params.toml").read_bytes() == before
     assert main([*argv, "--force"]) == 0
+
+
+@pytest.mark.slow
+def test_tune_rollout_stopped_by_its_cap_is_a_design(capsys):
+    """The library's own result at an evaluation cap (3: both bounds and one step): not converged, feasible,
+    and the command's exit status 0; the bound holds at the answer by an independent rollout."""
+    from types import SimpleNamespace
+
+    from shimmy_jax.cli._common import finish_tuning
+
+    p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
+    prof = sj.linear_speed(40.0, decel=15.0, v_end=31.0)
+    kw = dict(t_final=0.8, psi0=0.02, rtol=1e-8, atol=1e-11)
+    r = sj.tune_damper_rollout(p, prof, 0.05, max_evaluations=3, **kw)
+    assert not r.converged and r.feasible and "max_evaluations" in r.message
+    assert sj.rollout(r.params, prof, **kw).max_amplitude_rad[0, 0, 0] <= 0.05
+    assert finish_tuning(SimpleNamespace(json=True), r, None, r.to_json_dict()) == 0
