@@ -203,8 +203,10 @@ def _cmd_tune(args) -> int:
         refuse_given(args, EIGEN_ONLY, "only with --objective eigen (the rollout design has no speed range, "
                      "margin, iterations or samples)")
         return cmd_tune_rollout(args)
-    refuse_given(args, ROLLOUT_ONLY + (() if args.max_risk is not None else ("seed",)),
-                 "only with --objective rollout" + (" (--seed: or --max-risk)" if args.max_risk is None else ""))
+    refuse_given(args, ROLLOUT_ONLY, "only with --objective rollout")
+    if args.max_risk is None:
+        refuse_given(args, ("seed",), "only with --objective rollout (the random runway's seed) or --max-risk "
+                     "(the samples' seed)")
     if args.max_risk is None:
         refuse_given(args, ("samples", "risk_criterion"), "only with --max-risk P (design under uncertainty)")
     model, params = load_model_and_params(args)

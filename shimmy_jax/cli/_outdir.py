@@ -65,8 +65,8 @@ def prepare_out(out: str | None, names: list[str], force: bool, option: str = "-
     owner = _owner_of(path) if command and path.is_dir() else None
     if owner is not None and owner != command:
         raise ArgumentError(option, out, f"a directory of `shimmy-jax {command}` results, or a new one",
-                            f"it holds the results of {owner if ' ' in owner else f'`shimmy-jax {owner}`'}; "
-                            "a directory belongs to one command (--force never replaces another command's results)")
+                            f"it holds the results of {owner if ' ' in owner else f'`shimmy-jax {owner}`'}: "
+                            "a directory belongs to one command, and --force never replaces another command's results")
     store = CHUNK_STORES.get(command or "")
     chunks = path / "chunks"
     if store is not None and chunks.exists() and not chunks.is_dir():
