@@ -105,19 +105,22 @@ def _solver(model, params, block, oob_none, runway=None):
     ts = jnp.asarray(window_grid(T_FINAL, WINDOW, DT_SAMPLE))
     n = ts.shape[0]
     i = model.index(model.angle)
+    # How each lane reads its runway, as the sweep's lanes do (`_lanes.lane_runway`): per-lane data, its
+    # vmap axis, and the runway built from it inside the vmapped field.
     if runway is None:
-        lane_runway = lambda rows: (sj.FlatRunway(), None)  # noqa: E731
+        lane_runway = lambda rows: (sj.FlatRunway(), None, lambda w: w)  # noqa: E731
     elif isinstance(runway, sj.RoughRunway):  # the harmonic sum, realised per lane
-        lane_runway = lambda rows: (jax.vmap(lambda r: runway.realise(jax.random.key(r)))(rows), 0)  # noqa: E731
-    else:  # a table of realisations, each lane reading its row
-        lane_runway = lambda rows: (jax.vmap(runway.select)(rows), 0)  # noqa: E731
+        lane_runway = lambda rows: (jax.vmap(lambda r: runway.realise(jax.random.key(r)))(rows), 0,  # noqa: E731
+                                    lambda w: w)
+    else:  # one table of every realisation, shared; each lane reads its row
+        lane_runway = lambda rows: ((runway, rows), (None, 0), lambda w: w[0].select(w[1]))  # noqa: E731
     oob = (lambda y: jnp.zeros(y.shape[1], bool)) if oob_none else jax.vmap(model.out_of_bounds, in_axes=1)
     t1f = _fused.t1_floor(T_FINAL)
 
     @jax.jit
     def solve(V, rows):
-        rw, rw_axis = lane_runway(rows)
-        vf = jax.vmap(lambda t, y, v, w: model.vector_field(t, y, (params, v, w)), in_axes=(0, 1, 0, rw_axis),
+        rw, rw_axis, build = lane_runway(rows)
+        vf = jax.vmap(lambda t, y, v, w: model.vector_field(t, y, (params, v, build(w))), in_axes=(0, 1, 0, rw_axis),
                       out_axes=1)
         y0 = jax.vmap(lambda v: model.initial_state(params, v, PSI0))(V)
         eq = jax.vmap(lambda v: model.equilibrium(params, v)[i])(V)
@@ -220,6 +223,7 @@ def main():
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--block", type=int, default=250, help="lanes per block for the construct ablation")
     ap.add_argument("--widths", default="64,128,250,512,1000", help="block widths for the width rows")
+    ap.add_argument("--only-rough", action="store_true", help="only the rough-runway rows")
     args = ap.parse_args()
     import jax
 
@@ -234,6 +238,7 @@ def main():
           f"best of {args.repeats}\n")
     rows = [(name, changes, args.block) for name, changes in _variants(_fused).items()]
     rows += [(f"as on main, blocks of {w} lanes", {}, int(w)) for w in args.widths.split(",")]
+    rows = [] if args.only_rough else rows
     base_run, base_amp = None, None
     print(f"{'variant':<52} {'block':>5} {'compile':>8} {'best run':>9} {'ratio':>6}  {'bits':<9} steps  runs")
     for name, changes, block in rows:
