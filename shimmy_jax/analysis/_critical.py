@@ -35,9 +35,11 @@ from ._stability_report import StabilityReport, _unstable_intervals
 __all__ = ["CriticalSpeeds", "critical_speeds"]
 
 
-SET_BUCKETS = (16,)
+SET_BUCKETS = (4,)
 """Parameter sets per call of the critical-speed kernel (`_jit.in_buckets`): one size for every batch, so
-a model's kernel compiles once (about 2 s); a single set pays for 15 padded ones (about 50 ms)."""
+a model's kernel compiles once (about 2 s). One set pays for three padded ones: 19.6 ms (16 sets per
+call: 68 ms, against the 50 ms target of bench_stability); 1000 sets take 4.3 ms per set (3.9 ms in
+pieces of 16)."""
 GRID_BUCKET = 256
 """The search grid is padded (repeating its last speed) to a multiple of this many speeds."""
 
