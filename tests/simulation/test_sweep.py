@@ -373,7 +373,7 @@ def test_cli_sweep_resumes_and_refuses_changed_settings(tmp_path, capsys):
     capsys.readouterr()
     for name in ("amplitudes.csv", "sweep.json", "amplitude_vs_speed.png", "params.toml"):
         (out / name).unlink()
-    assert main(base[:-1] + ["--seed", "1", "--rtol", "1e-7", "--no-progress"]) == 2
+    assert main(base[:-1] + ["--rtol", "1e-7", "--no-progress"]) == 2  # (--seed would be refused: a flat runway)
     err = capsys.readouterr().err
     assert "--out" in err and "rtol" in err and "--force" in err
     assert main(base + ["--rtol", "1e-7", "--force"]) == 0
