@@ -46,6 +46,8 @@ SET_BUCKET = 1024
 def set_buckets(devices) -> tuple[int]:
     """Sets per `map_devices` call: `SET_BUCKET` for each device, so every device's share has one shape."""
     return (SET_BUCKET * max(1, len(devices or ())),)
+
+
 AFFINE_RTOL = 1e-9
 """Relative tolerance (of max |J|) of the check that J(V) is affine in V."""
 
