@@ -149,9 +149,9 @@ def test_declared_exact_equilibrium_zeroes_the_vector_field(model):
         for V in (1.0, 20.0, 80.0):
             y = np.asarray(model.equilibrium(p, V))
             r = np.asarray(rhs_at(y, p, V))
-            scale = np.max(np.abs(np.asarray(jax.jacfwd(lambda yy: rhs_at(yy, p, V))(y)))) + 1.0
+            scale = np.max(np.abs(np.asarray(jax.jacfwd(lambda yy, p=p, V=V: rhs_at(yy, p, V))(y)))) + 1.0
             assert np.max(np.abs(r)) <= 1e-13 * scale, (trial, V, r)
-            root = fsolve(lambda yy: np.asarray(rhs_at(yy, p, V)), y, xtol=1e-13)
+            root = fsolve(lambda yy, p=p, V=V: np.asarray(rhs_at(yy, p, V)), y, xtol=1e-13)
             np.testing.assert_allclose(root, y, atol=1e-12)
 
 
@@ -170,7 +170,7 @@ def test_exact_equilibrium_gives_the_newton_result_and_subclasses_are_refined():
     assert not _Refined().equilibrium_is_exact and sj.NLG5().equilibrium_is_exact
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
     for V in (5.0, 30.0):
-        y_exact, ok_exact = jax.jit(lambda q: straight_running(q, V, model=sj.NLG5()))(p)
-        y_newton, ok_newton = jax.jit(lambda q: straight_running(q, V, model=_Refined()))(p)
+        y_exact, ok_exact = jax.jit(lambda q, V=V: straight_running(q, V, model=sj.NLG5()))(p)
+        y_newton, ok_newton = jax.jit(lambda q, V=V: straight_running(q, V, model=_Refined()))(p)
         assert bool(ok_exact) and bool(ok_newton)
         np.testing.assert_array_equal(np.asarray(y_exact), np.asarray(y_newton))
