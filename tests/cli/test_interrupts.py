@@ -205,10 +205,12 @@ _LONG_COMMANDS = {
                        "--strategy", "lockstep", "--no-progress", "--out", "{out}"],
     "sweep-vmap": ["sweep", "--v-min", "1", "--v-max", "80", "--n-v", "400", "--t-final", "40",
                    "--strategy", "vmap", "--no-progress", "--out", "{out}"],
-    "stability-map": ["stability", "--preset", "paper-calibrated", "--map-n", "400", "--out", "{out}"],
+    # Sized to outlast the 10 s before the signal with room to spare (2026-12-18: --map-n 400 and tune-damper's
+    # 200 iterations had become fast enough to finish first).
+    "stability-map": ["stability", "--preset", "paper-calibrated", "--map-n", "1000", "--out", "{out}"],
     "cycles": ["cycles", "--preset", "paper-calibrated", "--out", "{out}"],
     "calibrate": ["calibrate", "--set", "K_psi=20000", "--set", "C_psi=15", "--no-amplitudes", "--out", "{out}"],
-    "tune-damper": ["tune-damper", "--fz-min", "5000", "--fz-max", "9000", "--out", "{out}"],
+    "tune-damper": ["tune-damper", "--fz-min", "5000", "--fz-max", "9000", "--iterations", "3000", "--out", "{out}"],
     "rollout": ["rollout", "--preset", "paper-calibrated", "--decel", "0.5,1,2", "--no-progress", "--out", "{out}"],
 }
 
@@ -233,7 +235,7 @@ def test_long_commands_stop_within_seconds(tmp_path, name, sig, rc, word):
     finally:
         if proc.poll() is None:
             proc.kill()
-            proc.communicate()
+        proc.communicate()  # reaps it and closes its pipes, however the test ended (no ResourceWarning later)
     assert proc.returncode == rc, err[-2000:]
     assert word in err and "Traceback" not in err
     assert waited < 2.5
