@@ -3,7 +3,7 @@
 Run as `python benchmarks/ablate_fused.py [--repeats 3]`. The standard sweep (1000 speeds, 1-80 m/s,
 t_final 3 s, flat runway; bench_sweep's case) is solved on one CPU device in blocks of `block`
 lanes, the loop called directly (`_fused.init` then one `_fused.segment` to the end, jitted),
-once per variant. A variant replaces one construct of the loop (`shimmy_jax.simulation._fused`) by
+once per variant. A variant replaces one construct of the loop (`shimmy_jax.simulation.sweep._fused`) by
 patching the module-level function that holds it, so each row differs from "as on main" in that
 construct alone. Every variant is compiled, then run `--repeats` times; the best run is printed
 with its ratio to "as on main", whether its amplitudes are bit-identical to main's, and its total

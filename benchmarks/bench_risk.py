@@ -25,8 +25,8 @@ import resource, sys, time
 import numpy as np, jax, jax.numpy as jnp
 jax.config.update("jax_num_cpu_devices", int(sys.argv[4]))
 import shimmy_jax as sj
-from shimmy_jax.design._risk import risk
-from shimmy_jax.design._risk_samples import draw_params
+from shimmy_jax.design.risk._risk import risk
+from shimmy_jax.design.risk._samples import draw_params
 from shimmy_jax.design._uncertain import parse_uncertain, draw_uniforms
 n, repeats = int(sys.argv[1]), int(sys.argv[2])
 model = sj.NLG5()

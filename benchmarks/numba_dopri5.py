@@ -9,7 +9,7 @@ the sweep's "vmap" strategy does with `diffrax.Dopri5()` and the default
 
 * the Butcher tableau, the dense-output coefficients and the error order are read from diffrax
   at import time (nothing retyped);
-* first step: `shimmy_jax.simulation._fused.DT0` (0.01 s), the step `diffeqsolve(..., dt0=None)` tries first;
+* first step: `shimmy_jax.simulation.sweep._fused.DT0` (0.01 s), the step `diffeqsolve(..., dt0=None)` tries first;
 * error norm: RMS over the 9 states of y_error / (atol + max(|y0|, |y1|) rtol); a step is accepted
   when it is below 1; the next step is (t1 - t0) * clip(0.9 err^(-1/error_order)) within
   [1, 10] after an accepted step and [0.2, 0.9] after a rejected one;

@@ -46,12 +46,6 @@ from .design._calibrate import CalibrationResult as CalibrationResult
 from .design._calibrate import calibrate as calibrate
 from .design._optimise import TuneResult as TuneResult
 from .design._optimise import tune_damper as tune_damper
-from .design._risk import risk as risk
-from .design._risk_result import RiskResult as RiskResult
-from .design._risk_stats import sobol_first_order as sobol_first_order
-from .design._risk_stats import wilson_interval as wilson_interval
-from .design._risk_tune import RiskTuneResult as RiskTuneResult
-from .design._risk_tune import tune_damper_risk as tune_damper_risk
 from .design._robust import RobustResult as RobustResult
 from .design._robust import robust_minimise as robust_minimise
 from .design._rollout_tuning import PeakGradient as PeakGradient
@@ -62,6 +56,12 @@ from .design._targets import CalibrationCase as CalibrationCase
 from .design._targets import load_targets as load_targets
 from .design._uncertain import Uncertain as Uncertain
 from .design._uncertain import parse_uncertain as parse_uncertain
+from .design.risk._result import RiskResult as RiskResult
+from .design.risk._risk import risk as risk
+from .design.risk._stats import sobol_first_order as sobol_first_order
+from .design.risk._stats import wilson_interval as wilson_interval
+from .design.risk._tune import RiskTuneResult as RiskTuneResult
+from .design.risk._tune import tune_damper_risk as tune_damper_risk
 from .models import MODELS as MODELS
 from .models import NLG5 as NLG5
 from .models import GearModel as GearModel
@@ -86,8 +86,6 @@ from .simulation._gradients import amplitude as amplitude
 from .simulation._gradients import amplitude_gradients as amplitude_gradients
 from .simulation._metrics import smooth_amplitude as smooth_amplitude
 from .simulation._metrics import steady_amplitude as steady_amplitude
-from .simulation._rollout import rollout as rollout
-from .simulation._rollout_result import RolloutResult as RolloutResult
 from .simulation._settings import AmplitudeSettings as AmplitudeSettings
 from .simulation._settings import RunSettings as RunSettings
 from .simulation._simulate import SimulationResult as SimulationResult
@@ -101,6 +99,8 @@ from .simulation._speed import SpeedProfile as SpeedProfile
 from .simulation._speed import TabulatedSpeed as TabulatedSpeed
 from .simulation._speed import constant_speed as constant_speed
 from .simulation._speed import linear_speed as linear_speed
-from .simulation._sweep import STRATEGIES as STRATEGIES
-from .simulation._sweep import sweep as sweep
-from .simulation._sweep_result import SweepResult as SweepResult
+from .simulation.rollout._result import RolloutResult as RolloutResult
+from .simulation.rollout._rollout import rollout as rollout
+from .simulation.sweep._result import SweepResult as SweepResult
+from .simulation.sweep._sweep import STRATEGIES as STRATEGIES
+from .simulation.sweep._sweep import sweep as sweep

@@ -3,7 +3,9 @@
 - no module over 450 lines, no function body over 100 lines;
 - no import cycle between modules, imports inside functions included;
 - dependencies flow one way between the subpackages (the layer order below);
-- no library error names a command-line flag: only `shimmy_jax.cli` speaks in flags.
+- no library error names a command-line flag: only `shimmy_jax.cli` speaks in flags;
+- no folder holds a family of three or more modules by name prefix (`_sweep_args`, `_sweep_run`,
+  `_sweep_result`): a family of modules is a folder (`simulation/sweep/`).
 """
 
 import ast
@@ -150,8 +152,33 @@ def test_library_errors_name_library_arguments():
     assert found == []
 
 
+MAX_FAMILY = 2
+
+
+def _prefix_families(names: list[str]) -> dict[str, list[str]]:
+    """The module names of one folder grouped by their first word (`_risk_stats` -> `risk`), larger groups only."""
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        groups.setdefault(name.lstrip("_").split("_")[0], []).append(name)
+    return {word: sorted(members) for word, members in groups.items() if len(members) > MAX_FAMILY}
+
+
+def test_no_folder_holds_a_prefix_family():
+    """A family of three or more modules lives in a folder of its own, named for what it is."""
+    folders: dict[Path, list[str]] = {}
+    for path in MODULES.values():
+        if path.name != "__init__.py":
+            folders.setdefault(path.parent, []).append(path.stem)
+    found = {str(folder.relative_to(PACKAGE.parent)): fam for folder, names in folders.items()
+             if (fam := _prefix_families(names))}
+    assert found == {}
+
+
 def test_the_checks_see_a_cycle_and_a_flag():
     """The checks above find what they look for, on fabricated input."""
+    assert _prefix_families(["_sweep", "_sweep_args", "_sweep_run", "_store"]) == {
+        "sweep": ["_sweep", "_sweep_args", "_sweep_run"]}
+    assert _prefix_families(["_risk", "_risk_stats", "_rollout_tuning", "_robust"]) == {}
     assert _cycles({"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}) == [["a", "b", "c", "a"]]
     assert _cycles({"a": {"b"}, "b": set()}) == []
     assert FLAG.search("use --set K=V") and FLAG.search("(--params)") and not FLAG.search("x --> y")

@@ -138,7 +138,7 @@ _TUNE_FLAGS = {"C_psi bounds": "--c-min/--c-max", "C_psi lower bound": "--c-min"
 
 
 def _cmd_tune_risk(args, model, params) -> int:
-    from ..design._risk_tune import tune_damper_risk
+    from ..design.risk._tune import tune_damper_risk
     from ._risk import load_uncertain
 
     refuse_given(args, ("fz_min", "fz_max"), "not with --max-risk (make F_z uncertain instead of a load range)")

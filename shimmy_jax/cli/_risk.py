@@ -141,8 +141,8 @@ def _sweep_options(args) -> dict | None:
 
 def _cmd_risk(args) -> int:
     from ..analysis._arguments import check_speed_range
-    from ..design._risk import check_risk_args, risk
-    from ..design._risk_samples import nominal
+    from ..design.risk._risk import check_risk_args, risk
+    from ..design.risk._samples import nominal
     from ..plot._base import save_figure
     from ..plot._risk import plot_risk
 

@@ -177,7 +177,7 @@ def _cmd_rollout(args) -> int:
     from ..analysis._frozen_band import frozen_band
     from ..plot._base import save_figure
     from ..plot._rollout import plot_rollout
-    from ..simulation._rollout import check_rollout_args, rollout
+    from ..simulation.rollout._rollout import check_rollout_args, rollout
 
     model, params = load_model_and_params(args)
     profile = profile_from_args(args)
@@ -257,7 +257,7 @@ def cmd_tune_rollout(args) -> int:
     try:
         files = ["tuning_rollout.json", "tuned_params.toml"]
         with translate():
-            from ..simulation._rollout import check_rollout_args
+            from ..simulation.rollout._rollout import check_rollout_args
 
             check_rollout_args(params, profile, model=model, **kw)
         if not (0 < args.c_min < args.c_max):

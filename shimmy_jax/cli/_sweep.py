@@ -229,7 +229,7 @@ def _threshold_level(args, psi0, several: bool) -> float | None:
 def _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks,
                devices):
     """The library sweep, its argument errors renamed to the command-line options."""
-    from ..simulation._sweep import DEFAULT_STRATEGY, sweep
+    from ..simulation.sweep._sweep import DEFAULT_STRATEGY, sweep
 
     try:
         return sweep(params, speeds, runway, realisations, model=model, seed=args.seed, t_final=t_final,

@@ -25,12 +25,12 @@ from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model
 from ..models._params import Parameters
-from ..simulation._rollout_checks import ONE_CHUNK, check_rollout_args
-from ..simulation._rollout_core import _batched_profile, _lane_runways, peak_amplitude, rollout_core
 from ..simulation._settings import RunSettings
 from ..simulation._simulate import DEFAULT_PSI0
 from ..simulation._solve import STATUS_NAMES
 from ..simulation._speed import SpeedProfile
+from ..simulation.rollout._checks import ONE_CHUNK, check_rollout_args
+from ..simulation.rollout._core import _batched_profile, _lane_runways, peak_amplitude, rollout_core
 
 __all__ = ["PeakGradient", "peak_gradient", "RolloutTuneResult", "tune_damper_rollout"]
 

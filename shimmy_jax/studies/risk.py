@@ -30,9 +30,9 @@ def _specs(p, c_nominal=None):
 
 def run(out: Path, quick: bool = False) -> StudyResult:
     from .. import NLG5
-    from ..design._risk import risk
-    from ..design._risk_tune import tune_damper_risk
     from ..design._uncertain import parse_uncertain
+    from ..design.risk._risk import risk
+    from ..design.risk._tune import tune_damper_risk
     from ..plot._risk import plot_risk
 
     t0 = time.perf_counter()

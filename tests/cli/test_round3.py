@@ -159,7 +159,7 @@ def test_unwritable_chunks_refused(tmp_path, capsys, command):
 
 
 def test_store_lock_in_unwritable_directory_refused_by_the_library(tmp_path):
-    from shimmy_jax.simulation._store import _open_store
+    from shimmy_jax.simulation.sweep._store import _open_store
 
     d = tmp_path / "s"
     d.mkdir()
@@ -196,7 +196,7 @@ def test_force_never_takes_another_commands_directory(tmp_path, capsys):
 
 def test_library_store_refuses_another_entry_points_chunks(tmp_path):
     """The chunk store itself: `overwrite` never deletes the chunks of another entry point's store."""
-    from shimmy_jax.simulation._store import _open_store
+    from shimmy_jax.simulation.sweep._store import _open_store
 
     d = tmp_path / "s"
     _open_store(d, {"a": 1}, False, "rollout_meta.json").close()
@@ -392,7 +392,7 @@ def test_file_named_chunks_refused_without_suggesting_force(tmp_path, capsys):
 
 
 def test_corrupt_meta_and_lock_messages_name_the_command(tmp_path):
-    from shimmy_jax.simulation._store import _acquire_lock, _open_store
+    from shimmy_jax.simulation.sweep._store import _acquire_lock, _open_store
 
     d = tmp_path / "s"
     d.mkdir()

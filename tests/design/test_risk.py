@@ -152,8 +152,8 @@ def test_routh_grid_agrees_with_independent_eigenvalues(calibrated):
     from numpy.linalg.eigvals of the independent NumPy model."""
     d = parse_uncertain(["C_psi=uniform:2:60", "K_psi=lognormal:32597:0.4", "K_t=uniform:1.5e5:4e5",
                          "M_s=uniform:500:1500", "sigma=uniform:0.2:0.5", "c1=uniform:-60000:-20000"], P)
-    from shimmy_jax.design._risk_samples import draw_params
     from shimmy_jax.design._uncertain import draw_uniforms
+    from shimmy_jax.design.risk._samples import draw_params
 
     u = draw_uniforms(11, 0, 128, len(d))
     batch = draw_params(calibrated, d, u, load_rule=True)
@@ -173,8 +173,8 @@ def test_routh_grid_agrees_with_independent_eigenvalues(calibrated):
 
 def test_direct_route_equals_interpolated_route(calibrated):
     d = parse_uncertain(["C_psi=uniform:2:60", "M_s=uniform:500:1500"], P)
-    from shimmy_jax.design._risk_samples import draw_params
     from shimmy_jax.design._uncertain import draw_uniforms
+    from shimmy_jax.design.risk._samples import draw_params
 
     batch = draw_params(calibrated, d, draw_uniforms(5, 0, 128, 2), load_rule=True)
     speeds = np.linspace(2.0, 80.0, 16)
@@ -362,8 +362,8 @@ def test_tune_damper_risk_is_minimal_and_below_the_level(calibrated):
 def test_amplitude_measure_matches_a_direct_sweep(calibrated):
     """The amplitude measure counts exactly the runs of a direct sweep of the same sets whose amplitude exceeds
     the limit."""
-    from shimmy_jax.design._risk_samples import draw_params
     from shimmy_jax.design._uncertain import draw_uniforms
+    from shimmy_jax.design.risk._samples import draw_params
 
     d = parse_uncertain(["C_psi=uniform:5:40"], P)
     speeds = np.array([10.0, 25.0, 60.0])
@@ -405,7 +405,7 @@ import jax
 jax.config.update("jax_num_cpu_devices", 4)
 import numpy as np
 import shimmy_jax as sj
-from shimmy_jax.design._risk import risk
+from shimmy_jax.design.risk._risk import risk
 from shimmy_jax.design._uncertain import parse_uncertain
 
 cal = sj.preset("paper-calibrated").with_load_rule()

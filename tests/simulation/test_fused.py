@@ -1,6 +1,6 @@
 """The fused sweep strategy against Diffrax: step counts, amplitudes, failures, devices, CLI, interrupts.
 
-`strategy="fused"` (shimmy_jax.simulation._fused, shimmy_jax.simulation._lanes) re-implements Diffrax's Dopri5 and
+`strategy="fused"` (shimmy_jax.simulation.sweep._fused and ._lanes) re-implements Diffrax's Dopri5 and
 PIDController step rule for many lanes in one `lax.while_loop`. Diffrax stays the judge: the
 contract is that every fused lane agrees with `diffrax.diffeqsolve` of the same lane, step counts
 within 1 % and amplitudes within 1e-7 relative, for every registered model, on flat and rough
@@ -29,7 +29,7 @@ from conftest import STANDARD_SHIMMY
 import shimmy_jax as sj
 from shimmy_jax.cli import main
 from shimmy_jax.simulation._metrics import window_grid
-from shimmy_jax.simulation._store import _acquire_lock
+from shimmy_jax.simulation.sweep._store import _acquire_lock
 
 ROOT = Path(__file__).resolve().parents[2]
 PSI0 = 1e-3  # the sweep's default initial displacement, rad
@@ -273,7 +273,7 @@ def test_cli_bad_devices_refused_before_solving(tmp_path, capsys, monkeypatch, v
     def solved(*args, **kwargs):
         raise AssertionError("a sweep started before --devices was checked")
 
-    monkeypatch.setattr(sj.simulation._sweep, "sweep", solved)
+    monkeypatch.setattr(sj.simulation.sweep._sweep, "sweep", solved)
     out = tmp_path / "s"
     assert main(_cli_args(out, "--devices", value)) == 2
     err = capsys.readouterr().err.strip()

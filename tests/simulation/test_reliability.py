@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 import shimmy_jax as sj
-from shimmy_jax.simulation._store import _acquire_lock, _digest, _load_chunk
+from shimmy_jax.simulation.sweep._store import _acquire_lock, _digest, _load_chunk
 
 ROOT = Path(__file__).resolve().parents[2]
 SPEEDS = np.linspace(5.0, 60.0, 12)

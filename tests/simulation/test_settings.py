@@ -70,7 +70,7 @@ def test_amplitude_settings_keep_their_fields_and_fill_run_settings():
 
 
 def test_risk_takes_run_settings_in_its_sweep_options(standard_params):
-    from shimmy_jax.design._risk import _check_measure
+    from shimmy_jax.design.risk._risk import _check_measure
 
     options = _check_measure("amplitude", 0.01, {"settings": sj.RunSettings(t_final=0.6, window=0.2), "rtol": 1e-7})
     assert options == {"t_final": 0.6, "window": 0.2, "rtol": 1e-7}

@@ -208,7 +208,7 @@ def test_bad_keep_is_refused_before_any_work(keep, standard_params, monkeypatch)
     def solved(*args):
         raise AssertionError("a chunk was solved before keep was checked")
 
-    monkeypatch.setattr(sj.simulation._sweep_run, "_fetch", solved)
+    monkeypatch.setattr(sj.simulation.sweep._run, "_fetch", solved)
     with pytest.raises(sj.ArgumentError, match="keep"):
         sj.sweep(params, [30.0], t_final=T_FINAL, window=WINDOW, keep=keep, progress=False)
 

@@ -13,14 +13,14 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
-from .._checks import check_arg, check_int, check_psi0, check_tolerances
-from .._errors import ArgumentError
-from ..models import GearModel
-from ..models._convention import model_and_params
-from ..models._params import Parameters
-from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
-from ._memory import memory_limit_bytes
-from ._metrics import window_grid
+from ..._checks import check_arg, check_int, check_psi0, check_tolerances
+from ..._errors import ArgumentError
+from ...models import GearModel
+from ...models._convention import model_and_params
+from ...models._params import Parameters
+from ...models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
+from .._memory import memory_limit_bytes
+from .._metrics import window_grid
 
 __all__ = ["STRATEGIES", "DEFAULT_STRATEGY", "DEFAULT_CHUNK"]
 

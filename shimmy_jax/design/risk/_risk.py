@@ -45,20 +45,20 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .._checks import check_int
-from .._errors import ArgumentError
-from ..models import GearModel
-from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters
-from ..simulation._memory import memory_limit_bytes
-from ..simulation._settings import resolve_settings
-from ..simulation._sweep import SWEEP_DEFAULTS
-from ._risk_chunks import _ChunkSource, _open_store, _run_chunks, _settings, _Tally
-from ._risk_measures import _worst_nominal_speed
-from ._risk_result import RiskResult
-from ._risk_samples import nominal
-from ._risk_stats import check_bins, wilson_interval
-from ._uncertain import Uncertain
+from ..._checks import check_int
+from ..._errors import ArgumentError
+from ...models import GearModel
+from ...models._convention import default_model, model_keyword
+from ...models._params import Parameters
+from ...simulation._memory import memory_limit_bytes
+from ...simulation._settings import resolve_settings
+from ...simulation.sweep._sweep import SWEEP_DEFAULTS
+from .._uncertain import Uncertain
+from ._chunks import _ChunkSource, _open_store, _run_chunks, _settings, _Tally
+from ._measures import _worst_nominal_speed
+from ._result import RiskResult
+from ._samples import nominal
+from ._stats import check_bins, wilson_interval
 
 __all__ = ["risk", "check_risk_args", "MEASURES"]
 
@@ -74,7 +74,7 @@ this project's 2-core machine (10^5 in 16 s, docs/performance.md); more is a mis
 # ----- argument checks ----------------------------------------------------------------------------
 def _check_sets(model, params, uncertain, load_rule):
     """(params, uncertain): the single nominal set and the distributions, checked together and with the load rule."""
-    from ..analysis._arguments import _check_params
+    from ...analysis._arguments import _check_params
 
     params = _check_params(model, params)
     if params.batch_shape != ():

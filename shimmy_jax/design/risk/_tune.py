@@ -2,7 +2,7 @@
 
 Two phases (`tune_damper_risk`): a smooth surrogate of the probability, solved by safeguarded Newton steps
 in log C_psi with derivatives through the eigenvalues, then an exact Monte Carlo bracket and bisection on
-the Routh-Hurwitz count of shimmying sets, judged by the Wilson interval (`shimmy_jax.design._risk_stats`).
+the Routh-Hurwitz count of shimmying sets, judged by the Wilson interval (`shimmy_jax.design.risk._stats`).
 """
 
 from __future__ import annotations
@@ -15,15 +15,15 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._checks import check_int, check_value
-from .._errors import ArgumentError
-from ..models import GearModel
-from ..models._convention import default_model, model_keyword
-from ..models._params import Parameters
+from ..._checks import check_int, check_value
+from ..._errors import ArgumentError
+from ...models import GearModel
+from ...models._convention import default_model, model_keyword
+from ...models._params import Parameters
+from .._uncertain import Uncertain, draw_uniforms
 from ._risk import DEFAULT_CHUNK, MAX_SAMPLES
-from ._risk_samples import draw_params
-from ._risk_stats import Z95, wilson_interval
-from ._uncertain import Uncertain, draw_uniforms
+from ._samples import draw_params
+from ._stats import Z95, wilson_interval
 
 __all__ = ["RiskTuneResult", "tune_damper_risk"]
 
@@ -76,7 +76,7 @@ class RiskTuneResult:
 @eqx.filter_jit
 def _surrogate(model, batch, c_scale, u, speeds, soft_v, soft_p):
     """log of the smooth probability mean_i sigmoid(softmax_V max Re lambda_i / soft_p), and its u-derivative."""
-    from ..analysis._linearise import spectral_abscissa
+    from ...analysis._linearise import spectral_abscissa
 
     def f(u):
         p = eqx.tree_at(lambda q: q.C_psi, batch, c_scale * jnp.exp(u))
@@ -91,7 +91,7 @@ def _surrogate(model, batch, c_scale, u, speeds, soft_v, soft_p):
 
 def _check_design(model, params, v_min, v_max, max_risk, criterion):
     """(params, v_min, v_max): the nominal set (with a C_psi), the speed range, and the level and criterion checked."""
-    from ..analysis._arguments import _check_params, check_speed_range
+    from ...analysis._arguments import _check_params, check_speed_range
 
     params = _check_params(model, params)
     if "C_psi" not in params.INFO:
@@ -205,7 +205,7 @@ class _ExactCheck:
 
     def count(self, cval) -> int:
         """Sets that shimmy (unstable at some grid speed) with the nominal C_psi = cval, N m s/rad."""
-        from ..analysis._hurwitz import unstable_grid
+        from ...analysis._hurwitz import unstable_grid
 
         if cval in self.cache:
             return self.cache[cval]

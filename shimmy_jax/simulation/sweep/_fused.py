@@ -37,8 +37,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ._metrics import parabolic_peak
-from ._solve import Status
+from .._metrics import parabolic_peak
+from .._solve import Status
 
 __all__ = ["Carry", "init", "segment", "pending", "busy", "finish", "t1_floor", "TABLEAU", "STATUS_RUNNING"]
 

@@ -2,14 +2,14 @@
 
 The Sobol estimator bins each input by its uniform u = F_i(x_i) in equal-probability bins, takes the
 variance of the bin means of Y and subtracts its sampling bias; it works from running sums, so its memory
-does not grow with the number of samples (`shimmy_jax.design._risk` describes it in full).
+does not grow with the number of samples (`shimmy_jax.design.risk._risk` describes it in full).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .._errors import ArgumentError
+from ..._errors import ArgumentError
 
 __all__ = ["Z95", "wilson_interval", "SobolAccumulator", "sobol_first_order"]
 

@@ -12,17 +12,17 @@ import math
 import jax
 import numpy as np
 
-from .._checks import check_arg, check_psi0, check_tolerances
-from .._errors import ArgumentError
-from ..models import GearModel
-from ..models._convention import model_and_params
-from ..models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
-from ._memory import memory_limit_bytes
-from ._rollout_core import _batched_profile
-from ._settings import resolve_settings
-from ._simulate import DEFAULT_PSI0, MAX_STEPS_ESTIMATE
-from ._solve import default_max_steps
-from ._speed import LinearSpeed, SpeedProfile, TabulatedSpeed, linear_speed
+from ..._checks import check_arg, check_psi0, check_tolerances
+from ..._errors import ArgumentError
+from ...models import GearModel
+from ...models._convention import model_and_params
+from ...models._runway import FlatRunway, MeasuredRunway, RoughRunway, Runway
+from .._memory import memory_limit_bytes
+from .._settings import resolve_settings
+from .._simulate import DEFAULT_PSI0, MAX_STEPS_ESTIMATE
+from .._solve import default_max_steps
+from .._speed import LinearSpeed, SpeedProfile, TabulatedSpeed, linear_speed
+from ._core import _batched_profile
 
 __all__ = ["DEFAULT_THRESHOLD", "check_rollout_args"]
 

@@ -5,8 +5,8 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ..models._params import G_STANDARD, Parameters
-from ._uncertain import Uncertain
+from ...models._params import G_STANDARD, Parameters
+from .._uncertain import Uncertain
 
 __all__ = ["draw_params", "nominal"]
 

@@ -21,12 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from ..models import GearModel
-from ..models._params import Parameters
-from ..models._runway import RoughRunway, Runway
-from ._metrics import steady_amplitude
-from ._solve import _status_code
-from ._speed import LinearSpeed, SpeedProfile
+from ...models import GearModel
+from ...models._params import Parameters
+from ...models._runway import RoughRunway, Runway
+from .._metrics import steady_amplitude
+from .._solve import _status_code
+from .._speed import LinearSpeed, SpeedProfile
 
 __all__ = ["AtDistance", "rollout_core", "peak_amplitude"]
 

@@ -19,18 +19,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _interrupts
-from .._errors import ArgumentError
-from ..models import GearModel
-from ..models._params import Parameters
-from . import _store
-from ._rollout_checks import DEFAULT_THRESHOLD, check_rollout_args
-from ._rollout_chunks import _CHUNK_FIELDS, FORMAT_VERSION, _chunk_solver, _padded, _RolloutStore, _tree_sha
-from ._rollout_core import _batched_profile, _lane_params, _lane_runways, _prepare
-from ._rollout_measures import _shimmy_measures
-from ._rollout_result import RolloutResult
-from ._settings import RunSettings
-from ._speed import LinearSpeed, SpeedProfile
+from ... import _interrupts
+from ..._errors import ArgumentError
+from ...models import GearModel
+from ...models._params import Parameters
+from .._settings import RunSettings
+from .._speed import LinearSpeed, SpeedProfile
+from ..sweep import _store
+from ._checks import DEFAULT_THRESHOLD, check_rollout_args
+from ._chunks import _CHUNK_FIELDS, FORMAT_VERSION, _chunk_solver, _padded, _RolloutStore, _tree_sha
+from ._core import _batched_profile, _lane_params, _lane_runways, _prepare
+from ._measures import _shimmy_measures
+from ._result import RolloutResult
 
 __all__ = ["RolloutResult", "rollout", "DEFAULT_THRESHOLD", "check_rollout_args"]
 

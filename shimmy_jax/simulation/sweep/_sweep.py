@@ -12,8 +12,8 @@ Three batching strategies:
 
 * ``"fused"`` (the default): every lane its own Dopri5 solve with its own step size, the
   lanes of a fixed block advanced together by one fused `lax.while_loop`
-  (`shimmy_jax.simulation._fused`), with the amplitude measures accumulated inside the loop; blocks are
-  handed to the devices independently (`shimmy_jax.simulation._lanes`). It is Diffrax's Dopri5 and
+  (`shimmy_jax.simulation.sweep._fused`), with the amplitude measures accumulated inside the loop; blocks are
+  handed to the devices independently (`shimmy_jax.simulation.sweep._lanes`). It is Diffrax's Dopri5 and
   PID controller step for step, without Diffrax's generic loop, and much faster on CPU.
 * ``"lockstep"``: lanes are grouped in fixed blocks of consecutive lanes; a block is
   one ODE state of shape (n_states, lanes), with one shared step size controlled by
@@ -45,16 +45,16 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from .._errors import Terminated
-from ..models import GearModel
-from ..models._params import Parameters
-from ..models._runway import RoughRunway, Runway
-from . import _store, _sweep_args, _sweep_run
+from ..._errors import Terminated
+from ...models import GearModel
+from ...models._params import Parameters
+from ...models._runway import RoughRunway, Runway
+from .._settings import RunSettings, resolve_settings
+from .._solve import STATUS_NAMES
+from . import _args, _run, _store
+from ._args import DEFAULT_STRATEGY, STRATEGIES, LaneLayout, SweepArgs
 from ._lanes import FIELDS as _FIELDS
-from ._settings import RunSettings, resolve_settings
-from ._solve import STATUS_NAMES
-from ._sweep_args import DEFAULT_STRATEGY, STRATEGIES, LaneLayout, SweepArgs
-from ._sweep_result import SweepResult
+from ._result import SweepResult
 
 __all__ = ["SweepResult", "sweep", "STRATEGIES", "DEFAULT_STRATEGY"]
 
@@ -170,18 +170,18 @@ def sweep(
     t_final, window, dt_sample, psi0, rtol, atol, max_steps = resolve_settings(
         settings, SWEEP_DEFAULTS, t_final=t_final, window=window, dt_sample=dt_sample, psi0=psi0, rtol=rtol,
         atol=atol, max_steps=max_steps)
-    args = _sweep_args.check_sweep_args(params, speeds, runway, realisations, model, seed, t_final, window,
+    args = _args.check_sweep_args(params, speeds, runway, realisations, model, seed, t_final, window,
                                         dt_sample, psi0, rtol, atol, max_steps, strategy, keep, runway_dx)
-    layout = _sweep_args.lane_layout(args, devices, chunk_size, lockstep_block, block)
+    layout = _args.lane_layout(args, devices, chunk_size, lockstep_block, block)
     store_settings = _settings(args, layout)
     if keep:
-        keep = _sweep_args.check_keep(keep, args, layout.batch_shape)
+        keep = _args.check_keep(keep, args, layout.batch_shape)
     out_path = None if out_dir is None else Path(out_dir)
     lock = None if out_path is None else _store._open_sweep_store(out_path, store_settings, overwrite)
 
-    lanes = _sweep_run.lane_tables(layout, args.params)
-    placement = _sweep_run.shardings(layout.devices)
-    mode, rw = _sweep_run.place_runway(args, placement[1])
+    lanes = _run.lane_tables(layout, args.params)
+    placement = _run.shardings(layout.devices)
+    mode, rw = _run.place_runway(args, placement[1])
     owner = _store._settings_digest(store_settings)
     done: dict[int, dict] = {}
     if out_path is not None:
@@ -197,7 +197,7 @@ def sweep(
 
     t_run0 = time.perf_counter()
     try:
-        compile_s = _sweep_run.solve_chunks(args, layout, lanes, mode, rw, placement, todo, finish_chunk)
+        compile_s = _run.solve_chunks(args, layout, lanes, mode, rw, placement, todo, finish_chunk)
     except (KeyboardInterrupt, Terminated) as exc:
         raise _store._stopped(exc, "sweep", len(done), layout.n_chunks, out_path, rerun="sweep") from None
     finally:
@@ -268,7 +268,7 @@ def _result(args: SweepArgs, layout: LaneLayout, done: dict[int, dict], settings
 
 def _keep_trajectories(args: SweepArgs, keep) -> dict:
     """Full trajectories of a few lanes, solved one by one with `solve` on a 1 ms grid."""
-    from ._solve import _solve_jit
+    from .._solve import _solve_jit
 
     model, params, speeds, runway, t_final = args.model, args.params, args.speeds, args.runway, args.t_final
     batch_shape = params.batch_shape

@@ -7,10 +7,10 @@ import warnings
 
 import numpy as np
 
-from .._checks import check_arg
-from .._errors import ArgumentError
-from .._json import plain
-from ._solve import STATUS_NAMES
+from ..._checks import check_arg
+from ..._errors import ArgumentError
+from ..._json import plain
+from .._solve import STATUS_NAMES
 
 __all__ = ["SweepResult"]
 

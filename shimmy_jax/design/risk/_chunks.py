@@ -15,12 +15,12 @@ from pathlib import Path
 import numpy as np
 from tqdm.auto import tqdm
 
-from .._errors import Terminated
-from ..simulation import _store
-from ._risk_measures import _chunk_amplitude, _chunk_stability
-from ._risk_samples import draw_params
-from ._risk_stats import SobolAccumulator, wilson_interval
-from ._uncertain import draw_uniforms
+from ..._errors import Terminated
+from ...simulation.sweep import _store
+from .._uncertain import draw_uniforms
+from ._measures import _chunk_amplitude, _chunk_stability
+from ._samples import draw_params
+from ._stats import SobolAccumulator, wilson_interval
 
 FORMAT_VERSION = 1
 _FIELDS = ("unstable", "margin", "u", "failed")

@@ -9,9 +9,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .._errors import ArgumentError
-from .._json import JsonResult
-from ._solve import STATUS_MESSAGES, STATUS_NAMES
+from ..._errors import ArgumentError
+from ..._json import JsonResult
+from .._solve import STATUS_MESSAGES, STATUS_NAMES
 
 __all__ = ["RolloutResult", "status_messages"]
 

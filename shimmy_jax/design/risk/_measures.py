@@ -13,12 +13,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import _interrupts
+from ... import _interrupts
 
 
 @eqx.filter_jit
 def _abscissa_speeds(model, params, speeds):
-    from ..analysis._linearise import spectral_abscissa
+    from ...analysis._linearise import spectral_abscissa
 
     return jax.vmap(lambda v: spectral_abscissa(params, v, model=model))(speeds)
 
@@ -31,23 +31,23 @@ def _worst_nominal_speed(model, nom, speeds) -> float:
 
 @eqx.filter_jit
 def _abscissa_batch(model, params, v):
-    from ..analysis._linearise import spectral_abscissa
+    from ...analysis._linearise import spectral_abscissa
 
     return jax.vmap(lambda p: spectral_abscissa(p, v, model=model))(params)
 
 
 def _abscissa_at(model, params, v, devices=None):
     """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s; shared among `devices`."""
-    from .._jit import in_buckets
-    from ..analysis._hurwitz import set_buckets
-    from ..simulation._devices import map_devices
+    from ..._jit import in_buckets
+    from ...analysis._hurwitz import set_buckets
+    from ...simulation._devices import map_devices
 
     return in_buckets(lambda piece: map_devices(lambda p, vv: _abscissa_batch(model, p, vv), piece, np.float64(v),
                                                 devices=devices), params, set_buckets(devices))
 
 
 def _chunk_stability(model, params, speeds, v_star, devices=None):
-    from ..analysis._hurwitz import unstable_grid
+    from ...analysis._hurwitz import unstable_grid
 
     # On a helper thread, waited on in slices (`_interrupts.call`): an interrupt stops the chunk at once.
     unstable, ok = _interrupts.call(unstable_grid, model, params, speeds, devices)
@@ -56,7 +56,7 @@ def _chunk_stability(model, params, speeds, v_star, devices=None):
 
 
 def _chunk_amplitude(model, params, speeds, limit, sweep_options, devices=None):
-    from ..simulation._sweep import sweep
+    from ...simulation.sweep._sweep import sweep
 
     if devices is not None:
         sweep_options = dict(sweep_options, devices=devices)

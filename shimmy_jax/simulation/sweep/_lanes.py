@@ -3,7 +3,7 @@
 A sweep's lanes are cut into fixed blocks of `block` consecutive lanes. One compiled
 program (`jax.shard_map` over a one-dimensional mesh of the devices) holds one block per
 device and advances every device's block by one *segment*: at most `max_iters` iterations
-of the fused Dopri5 loop (`shimmy_jax.simulation._fused`), each device in its own `lax.while_loop`
+of the fused Dopri5 loop (`shimmy_jax.simulation.sweep._fused`), each device in its own `lax.while_loop`
 with no collective and no shared step. Between segments the host hands a device whose
 block has finished the next block (the program resets that device's loop state from the
 new lanes), so devices never wait for each other for longer than one segment, and a caller
@@ -24,9 +24,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .. import _interrupts
+from ... import _interrupts
+from .._solve import Status
 from . import _fused
-from ._solve import Status
 
 __all__ = ["FusedPlan", "run_fused", "put", "fetch"]
 

@@ -3,7 +3,7 @@
 A sweep's lanes (`_sweep_args.LaneLayout`) are laid out row-major over speed, realisation,
 disturbance and parameter set. A random runway is tabulated once for every realisation and
 replicated to the devices. The chunks still to do are then solved by the fused strategy
-(`shimmy_jax.simulation._lanes.run_fused`) or by one compiled lock-step or vmap chunk solve
+(`shimmy_jax.simulation.sweep._lanes.run_fused`) or by one compiled lock-step or vmap chunk solve
 (`_chunk_solve`) reused for every chunk; each finished chunk is handed to a callback.
 """
 
@@ -18,13 +18,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from .. import _interrupts
-from .._jit import cached, structure
+from ... import _interrupts
+from ..._jit import cached, structure
 from . import _fused, _lanes
-from ._chunk_solve import _bucket, _cache_key, _chunk_jit
+from ._args import LaneLayout, SweepArgs
+from ._chunks import _bucket, _cache_key, _chunk_jit
 from ._lanes import fetch as _fetch
 from ._lanes import put as _put
-from ._sweep_args import LaneLayout, SweepArgs
 
 _FIELDS = _lanes.FIELDS
 

@@ -23,10 +23,10 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from .._errors import ArgumentError, SweepInterrupted, Terminated
-from .._version import __version__
-from ..models._params import Parameters
-from ..models._runway import FlatRunway, RoughRunway
+from ..._errors import ArgumentError, SweepInterrupted, Terminated
+from ..._version import __version__
+from ...models._params import Parameters
+from ...models._runway import FlatRunway, RoughRunway
 from . import _lanes
 
 _FIELDS = _lanes.FIELDS

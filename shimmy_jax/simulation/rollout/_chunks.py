@@ -18,12 +18,12 @@ import jax.numpy as jnp
 import numpy as np
 from tqdm.auto import tqdm
 
-from .. import _interrupts
-from .._errors import Terminated
-from .._jit import compiled_for
-from . import _store
-from ._devices import map_devices
-from ._rollout_core import _lanes_solve
+from ... import _interrupts
+from ..._errors import Terminated
+from ..._jit import compiled_for
+from .._devices import map_devices
+from ..sweep import _store
+from ._core import _lanes_solve
 
 __all__ = ["FORMAT_VERSION"]
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import jax.numpy as jnp
 import numpy as np
 
-from ._rollout_core import _lane_speeds
+from ._core import _lane_speeds
 
 
 def _crossings(ts, d, thr):

@@ -2,8 +2,8 @@
 
 A chunk solve takes a batch of lanes (speed, runway realisation, parameter set) and returns, per
 lane, the steady and smooth amplitudes over the window, the solver status, the time reached and the
-step counts (`shimmy_jax.simulation._lanes.FIELDS`). The fused strategy's loop is
-`shimmy_jax.simulation._fused`; its compiled programs share the cache kept here.
+step counts (`shimmy_jax.simulation.sweep._lanes.FIELDS`). The fused strategy's loop is
+`shimmy_jax.simulation.sweep._fused`; its compiled programs share the cache kept here.
 """
 
 from __future__ import annotations
@@ -13,11 +13,11 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
-from .._jit import structure
-from ..models import GearModel
+from ..._jit import structure
+from ...models import GearModel
+from .._metrics import smooth_amplitude, steady_amplitude
+from .._solve import Status, _status_code, diffrax_status
 from . import _lanes
-from ._metrics import smooth_amplitude, steady_amplitude
-from ._solve import Status, _status_code, diffrax_status
 
 # ----- the jitted chunk solves ----------------------------------------------------------------------
 # Dopri5's stages run in an inner loop; scan_kind="lax" (a plain lax.scan instead of the default
