@@ -99,7 +99,7 @@ def _solver(model, params, block, oob_none, runway=None):
     import jax.numpy as jnp
 
     import shimmy_jax as sj
-    from shimmy_jax.simulation import _fused
+    from shimmy_jax.simulation.sweep import _fused
     from shimmy_jax.simulation._metrics import window_grid
 
     ts = jnp.asarray(window_grid(T_FINAL, WINDOW, DT_SAMPLE))
@@ -138,7 +138,7 @@ def _run_variant(changes, block, repeats, lanes=None, runway=None):
     import jax
 
     import shimmy_jax as sj
-    from shimmy_jax.simulation import _fused
+    from shimmy_jax.simulation.sweep import _fused
 
     model = sj.NLG5()
     params = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
@@ -228,7 +228,7 @@ def main():
     import jax
 
     jax.config.update("jax_num_cpu_devices", 1)
-    from shimmy_jax.simulation import _fused
+    from shimmy_jax.simulation.sweep import _fused
 
     _ORIGINAL.update(_stages=_fused._stages)
     print(f"shimmy_jax fused-loop ablation, {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC")

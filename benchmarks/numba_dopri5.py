@@ -36,7 +36,7 @@ import diffrax
 import numba
 import numpy as np
 
-from shimmy_jax.simulation import _fused
+from shimmy_jax.simulation.sweep import _fused
 
 # ----- Dopri5 as diffrax defines it -----------------------------------------------------------------
 _TABLEAU = diffrax.Dopri5.tableau

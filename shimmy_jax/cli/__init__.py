@@ -22,15 +22,12 @@ from . import _rollout as _cli_rollout
 from . import _stability as _cli_stability
 from . import _sweep as _cli_sweep
 from ._common import (
+    Output,
     add_model_options,
     add_out_options,
-    atomic_path,
     configure_jax,
     load_model_and_params,
-    prepare_out,
     translate_errors,
-    write_json,
-    write_text,
 )
 from ._outdir import _PREPARED, discard_prepared
 
@@ -44,7 +41,7 @@ _SIMULATE_FLAGS = {"t_final": "--t-final", "dt_save": "--dt-save", "psi0": "--ps
 
 def _cmd_simulate(args) -> int:
     from .._checks import parse_number
-    from ..plot._base import plot_time_response, save_figure
+    from ..plot._base import plot_time_response
     from ..simulation._simulate import check_simulate_args, simulate
 
     model, params = load_model_and_params(args)
@@ -54,14 +51,13 @@ def _cmd_simulate(args) -> int:
     with translate_errors(_SIMULATE_FLAGS, speed_flag="--speed-kmh"):
         check_simulate_args(params, speed_kmh / 3.6, **kw)  # every option, before any file or solve
     files = ["timeseries.csv", "time_response.png", "params.toml", "summary.json"]
-    out = prepare_out(args.out, files, args.force, command=args.command)
+    out = Output.open(args, files, command=args.command)
     with translate_errors(_SIMULATE_FLAGS, speed_flag="--speed-kmh"):
         result = simulate(params, speed_kmh / 3.6, throw=False, **kw)
-    with atomic_path(out / "timeseries.csv") as tmp:
+    with out.file("timeseries.csv") as tmp:
         result.to_csv(tmp)
-    with atomic_path(out / "time_response.png") as tmp:
-        save_figure(plot_time_response(result), tmp)
-    write_text(out / "params.toml", params.to_toml())
+    out.figure("time_response.png", plot_time_response(result))
+    out.params(params)
     summary = {
         "model": result.model, "variant": result.variant, "speed_mps": result.speed_mps,
         "t_final_s": float(result.ts[-1]), "status": result.status, "message": result.message,
@@ -73,8 +69,8 @@ def _cmd_simulate(args) -> int:
     if not result.ok:
         summary["note"] = (f"the solve stopped at t = {result.t_end:.6g} s (status {result.status}); "
                            "samples after it are empty (NaN in timeseries.csv, null here)")
-    write_json(out / "summary.json", summary)
-    print(result.summary() + f"; wrote {out}/")
+    out.data("summary.json", summary)
+    print(result.summary() + out.wrote())
     if not result.ok:
         print(f"shimmy-jax simulate: the solve failed (status {result.status}) at t = {result.t_end:.6g} s: "
               f"{result.message}", file=sys.stderr)

@@ -1,27 +1,24 @@
-"""Options and helpers shared by every `shimmy-jax` subcommand."""
+"""Options and helpers shared by every `shimmy-jax` subcommand; their output is written by `Output` (`_output`)."""
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import sys
-import tempfile
 import tomllib
 from pathlib import Path
 
 import numpy as np
 
 from .._errors import ArgumentError, ParameterError
-from .._json import plain
 from ..simulation._memory import memory_limit_bytes
-from ._outdir import discard_prepared, prepare_out, store_refusal
+from ._outdir import discard_prepared, store_refusal
+from ._output import Output
 
 __all__ = ["add_model_options", "add_out_options", "add_devices_option", "sweep_devices", "configure_jax",
-           "load_model_and_params", "prepare_out", "atomic_path", "write_text", "dumps_json", "write_json",
-           "check_memory", "translate_errors", "one_cpu_device", "discard_prepared", "store_refusal", "given",
-           "refuse_given"]
+           "load_model_and_params", "Output", "check_memory", "translate_errors", "one_cpu_device",
+           "discard_prepared", "store_refusal", "given", "refuse_given"]
 
 
 # ----- shared options ----------------------------------------------------------------------
@@ -253,62 +250,19 @@ def translate_errors(flags: dict[str, str], speed_flag: str | None = None):
         raise
 
 
-# ----- atomic files ------------------------------------------------------------------------
-def _umask() -> int:
-    mask = os.umask(0o022)
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def atomic_path(path):
-    """Yields a temporary path next to `path` (same suffix); renames it onto `path` on success.
-
-    A reader never sees a half-written file, and an interruption leaves the old file (or
-    none) in place: the temporary is removed.
-    """
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=f".part{path.suffix}")
-    os.close(fd)
-    tmp = Path(tmp)
-    try:
-        yield tmp
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def write_text(path, text: str) -> Path:
-    """Writes `text` (UTF-8) to `path` atomically."""
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
-    return Path(path)
-
-
-# ----- strict JSON -------------------------------------------------------------------------
-def dumps_json(obj, **kw) -> str:
-    """Strict JSON (RFC 8259): NaN and infinities become null, never `NaN` or `Infinity`.
-
-    Every JSON the command line prints or writes goes through here; where a value is null
-    the object's status or message says why (a failed solve, no crossing, ...).
-    """
-    return json.dumps(plain(obj), allow_nan=False, **kw)
-
-
-def finish_tuning(args, result, out, obj: dict, *, wrote_inline: bool = False) -> int:
+# ----- the end of tune-damper ---------------------------------------------------------------
+def finish_tuning(args, result, out: Output, obj: dict, *, wrote_inline: bool = False) -> int:
     """The end of every `tune-damper` objective: `obj` as JSON with --json, else the summary and where the
     files went; exit status 1, with the reason on stderr, for no design (not converged and not feasible); a
     feasible design whose search stopped early exits 0 with a warning."""
     if args.json:
-        print(dumps_json(obj))
+        out.emit(obj)
     elif wrote_inline:
-        print(result.summary() + (f"; wrote {out}/" if out is not None else ""))
+        print(result.summary() + out.wrote())
     else:
         print(result.summary())
-        if out is not None:
-            print(f"wrote {out}/")
+        if out.dir is not None:
+            print(f"wrote {out.dir}/")
     if not result.converged:
         if getattr(result, "feasible", False):  # a design that meets the bound, its bracket not narrowed
             print(f"shimmy-jax tune-damper: warning: {result.message}", file=sys.stderr)
@@ -316,11 +270,6 @@ def finish_tuning(args, result, out, obj: dict, *, wrote_inline: bool = False) -
         print(f"shimmy-jax tune-damper: {result.message}", file=sys.stderr)
         return 1
     return 0
-
-
-def write_json(path, obj) -> Path:
-    """Writes `obj` as indented strict JSON to `path`, atomically."""
-    return write_text(path, dumps_json(obj, indent=1) + "\n")
 
 
 # ----- resource estimates ------------------------------------------------------------------

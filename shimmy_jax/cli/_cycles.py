@@ -8,13 +8,10 @@ import numpy as np
 
 from .._errors import ArgumentError, ShimmyError
 from ._common import (
+    Output,
     add_model_options,
     add_out_options,
-    atomic_path,
-    dumps_json,
     load_model_and_params,
-    prepare_out,
-    write_json,
 )
 
 __all__ = ["register"]
@@ -24,7 +21,6 @@ def _cmd_cycles(args) -> int:
     from ..analysis._arguments import check_speed_range
     from ..analysis._continuation import continue_cycles
     from ..analysis._critical import critical_speeds
-    from ..plot._base import save_figure
     from ..plot._cycles import plot_bifurcation
 
     model, params = load_model_and_params(args)
@@ -41,7 +37,7 @@ def _cmd_cycles(args) -> int:
             if not v_min < v < v_max:
                 raise ArgumentError("--start", v, f"speeds with --v-min = {v_min:g} < speed < --v-max = {v_max:g}")
     files = ["bifurcation.png", "cycles.csv", "cycles.json"]
-    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
+    out = Output.open(args, files, command=args.command, optional=True)
     report = critical_speeds(params, v_min, v_max, model=model).report()
     hopf = [(c["speed_mps"], 1.0 / c["frequency_hz"]) for c in report.crossings if c["frequency_hz"] > 0]
     branches, notes = [], []
@@ -69,19 +65,15 @@ def _cmd_cycles(args) -> int:
                          f"turns back (edge of a bistable band: a large enough disturbance shimmies, a small one "
                          f"dies){side}")
     result = {"hopf_speeds_mps": [h[0] for h in hopf], "branches": [b.to_json_dict() for b in branches]}
-    if out is not None:
-        fig = plot_bifurcation(branches, hopf, v_min, v_max, report.unstable_intervals_mps,
-                               title=f"{model.name}: limit cycles and straight running")
-        with atomic_path(out / "bifurcation.png") as tmp:
-            save_figure(fig, tmp)
-        with atomic_path(out / "cycles.csv") as tmp, tmp.open("w", encoding="utf-8") as fh:
-            fh.write("branch,speed [m/s],amplitude [rad],period [s],stable\n")
-            for i, b in enumerate(branches):
-                for v, a, t, s in zip(b.values, b.amplitude_rad, b.period_s, b.stable):
-                    fh.write(f"{i},{v!r},{a!r},{t!r},{int(s)}\n")
-        write_json(out / "cycles.json", result)
+    if out.dir is not None:
+        out.figure("bifurcation.png", plot_bifurcation(branches, hopf, v_min, v_max, report.unstable_intervals_mps,
+                                                       title=f"{model.name}: limit cycles and straight running"))
+        out.csv("cycles.csv", ["branch", "speed [m/s]", "amplitude [rad]", "period [s]", "stable"],
+                ([i, repr(float(v)), repr(float(a)), repr(float(t)), int(s)] for i, b in enumerate(branches)
+                 for v, a, t, s in zip(b.values, b.amplitude_rad, b.period_s, b.stable)))
+        out.data("cycles.json", result)
     if args.json:
-        print(dumps_json(result))
+        out.emit(result)
     else:
         print(f"Hopf speeds: {', '.join(f'{h[0]:.6g} m/s' for h in hopf) or 'none in range'}")
         for line in notes:
@@ -89,8 +81,8 @@ def _cmd_cycles(args) -> int:
         if not report.unstable_intervals_mps and args.start is None:
             print(f"straight running is stable over {v_min:g}-{v_max:g} m/s: no Hopf point, no shimmy cycle "
                   "branch to follow (with friction or freeplay a cycle may still exist: give --start and --psi0)")
-        if out is not None:
-            print(f"wrote {out}/")
+        if out.dir is not None:
+            print(f"wrote {out.dir}/")
     n_failed = sum(n.startswith("no cycle branch") for n in notes)
     if n_failed:
         reasons = "; ".join(n.removeprefix("no cycle branch found ") for n in notes if n.startswith("no cycle branch"))

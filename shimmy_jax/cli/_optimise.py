@@ -9,17 +9,13 @@ import numpy as np
 from .. import _interrupts
 from .._errors import ArgumentError
 from ._common import (
+    Output,
     add_model_options,
     add_out_options,
-    atomic_path,
-    dumps_json,
     finish_tuning,
     load_model_and_params,
-    prepare_out,
     refuse_given,
     translate_errors,
-    write_json,
-    write_text,
 )
 
 __all__ = ["register"]
@@ -40,7 +36,7 @@ def _cmd_sensitivity(args) -> int:
     settings = AmplitudeSettings(t_final=args.t_final, window=args.window,
                                  measure="smooth" if args.measure == "cycle" else args.measure)
     files = ["sensitivity.png", "sensitivity.json"]
-    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
+    out = Output.open(args, files, command=args.command, optional=True)
     if args.measure == "cycle":
         amp, d_amp, run_s, compile_s = _cycle_sensitivity(model, params, speed)
         what = "limit-cycle amplitude (largest |psi| on the periodic orbit)"
@@ -66,17 +62,14 @@ def _cmd_sensitivity(args) -> int:
     amp_norm = np.array([d_amp[k] * values[k] / amp for k in keys])
     crit_norm = [np.array([d[k] * values[k] / v for k in keys]) for d, v in zip(d_crit, crit)]
     result = {"amplitude_rad": amp, "d_amplitude": d_amp, "critical_speeds_mps": crit, "d_critical_speeds": d_crit}
-    if out is not None:
-        from ..plot._base import save_figure
+    if out.dir is not None:
         from ..plot._optimise import plot_sensitivity
 
-        with atomic_path(out / "sensitivity.png") as tmp:
-            save_figure(plot_sensitivity(keys, amp_norm, crit_norm, crit, speed, amp), tmp)
-        meta = dict(result, speed_mps=speed, measure=args.measure, t_final_s=settings.t_final,
-                    window_s=settings.window, mode=mode)
-        write_json(out / "sensitivity.json", meta)
+        out.figure("sensitivity.png", plot_sensitivity(keys, amp_norm, crit_norm, crit, speed, amp))
+        out.data("sensitivity.json", dict(result, speed_mps=speed, measure=args.measure, t_final_s=settings.t_final,
+                                          window_s=settings.window, mode=mode))
     if args.json:
-        print(dumps_json(result))
+        out.emit(result)
         return 0
     inside = report.unstable_intervals_mps and any(lo <= speed <= hi for lo, hi in report.unstable_intervals_mps)
     where = ("inside an unstable band: a growing or saturated shimmy" if inside
@@ -90,8 +83,8 @@ def _cmd_sensitivity(args) -> int:
         print(f"{k:>10} {values[k]:12.5g} {amp_norm[i]:11.4g} " + " ".join(f"{c[i]:17.4g}" for c in crit_norm))
     print(f"critical speeds in {v_min:g}-{v_max:g} m/s: " +
           (", ".join(f"{v:.6g} m/s ({v * 3.6:.5g} km/h)" for v in crit) or "none"))
-    if out is not None:
-        print(f"wrote {out}/")
+    if out.dir is not None:
+        print(f"wrote {out.dir}/")
     return 0
 
 
@@ -159,20 +152,18 @@ def _cmd_tune_risk(args, model, params) -> int:
         check_speed_range(args.v_min, args.v_max)
         if not 0 < args.c_min < args.c_max:
             raise ArgumentError("c_bounds", (args.c_min, args.c_max), "0 < lower < upper (N m s/rad)")
-    out = prepare_out(args.out, ["tuning_risk.json", "tuned_params.toml"], args.force,
-                      command=args.command) if args.out else None
+    out = Output.open(args, ["tuning_risk.json", "tuned_params.toml"], command=args.command, optional=True)
     with translate_errors(flags):
         r = tune_damper_risk(
             params, dists, args.v_min, args.v_max, max_risk=max_risk, samples=args.samples, seed=args.seed,
             load_rule=args.load_rule, c_bounds=(args.c_min, args.c_max), criterion=args.risk_criterion, model=model,
         )
     data = r.to_json_dict()
-    if out is not None:
-        write_json(out / "tuning_risk.json", dict(data, message=r.message, criterion=args.risk_criterion,
-                                                   uncertain=[d.spec() for d in dists],
-                                                   surrogate_log=r.surrogate_log,
-                                                   evaluations=[list(e) for e in r.evaluations]))
-        write_text(out / "tuned_params.toml", r.params.to_toml())
+    if out.dir is not None:
+        out.data("tuning_risk.json", dict(data, message=r.message, criterion=args.risk_criterion,
+                                          uncertain=[d.spec() for d in dists], surrogate_log=r.surrogate_log,
+                                          evaluations=[list(e) for e in r.evaluations]))
+        out.params(r.params, "tuned_params.toml")
     return finish_tuning(args, r, out, data, wrote_inline=True)
 
 
@@ -223,32 +214,29 @@ def _cmd_tune(args) -> int:
         check_tune_args(model, params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
                         c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations)
     files = ["tuning.png", "tuning_log.csv", "tuning.json", "tuned_params.toml"]
-    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
+    out = Output.open(args, files, command=args.command, optional=True)
     with translate_errors(_TUNE_FLAGS):
         r = tune_damper(
             params, args.v_min, args.v_max, fz_range=fz, margin=args.margin, free=free,
             c_bounds=(args.c_min, args.c_max), k_bounds=k_bounds, iterations=args.iterations, model=model,
         )
-    if out is not None:
-        from ..plot._base import save_figure
+    if out.dir is not None:
         from ..plot._optimise import plot_tuning
 
         loads = np.array([float(params.F_z)]) if fz is None else np.linspace(fz[0], fz[1], 5 if fz[1] > fz[0] else 1)
         speeds = np.linspace(args.v_min, args.v_max, 300)
         before = abscissa_grid(model, params, speeds, loads)
         after = abscissa_grid(model, r.params, speeds, loads)
-        with atomic_path(out / "tuning.png") as tmp:
-            save_figure(plot_tuning(r, speeds, before, after, loads), tmp)
-        with atomic_path(out / "tuning_log.csv") as tmp, tmp.open("w", encoding="utf-8") as fh:
-            fh.write("iteration,objective [-],soft max real part [1/s],C_psi [N m s/rad],K_psi [N m/rad],skipped\n")
-            for e in r.log:
-                fh.write(f"{e['iteration']},{e['objective']!r},{e['soft_max_real_part']!r},{e['C_psi']!r},"
-                         f"{e['K_psi']!r},{int(e['skipped'])}\n")
+        out.figure("tuning.png", plot_tuning(r, speeds, before, after, loads))
+        out.csv("tuning_log.csv", ["iteration", "objective [-]", "soft max real part [1/s]", "C_psi [N m s/rad]",
+                                   "K_psi [N m/rad]", "skipped"],
+                ([e["iteration"], repr(float(e["objective"])), repr(float(e["soft_max_real_part"])),
+                  repr(float(e["C_psi"])), repr(float(e["K_psi"])), int(e["skipped"])] for e in r.log))
         meta = r.to_json_dict()
         meta.update(message=r.message, worst_speed_mps=r.worst_speed_mps, worst_load_n=r.worst_load_n,
                     margin=r.margin, bisection=[list(b) for b in r.bisection])
-        write_json(out / "tuning.json", meta)
-        write_text(out / "tuned_params.toml", r.params.to_toml())
+        out.data("tuning.json", meta)
+        out.params(r.params, "tuned_params.toml")
     return finish_tuning(args, r, out, r.to_json_dict())
 
 
@@ -270,21 +258,21 @@ def _cmd_calibrate(args) -> int:
     with translate_errors({"targets": "--targets"}):
         _check_reachable(model, cases, free, args.v_min, args.v_max)  # before any file or scan
     files = ["calibration.json", "calibrated_params.toml"]
-    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
+    out = Output.open(args, files, command=args.command, optional=True)
     r = calibrate(
         params, cases, free, fit_amplitudes=not args.no_amplitudes, v_min=args.v_min, v_max=args.v_max,
         max_steps=args.max_steps, model=model,
     )
-    if out is not None:
-        write_json(out / "calibration.json", r.to_json_dict())
-        write_text(out / "calibrated_params.toml", r.params.to_toml())
+    if out.dir is not None:
+        out.data("calibration.json", r.to_json_dict())
+        out.params(r.params, "calibrated_params.toml")
     if args.json:
-        print(dumps_json(r.to_json_dict()))
+        out.emit(r.to_json_dict())
     else:
         print(f"calibration of {', '.join(free)} against {targets}:")
         print(r.table())
-        if out is not None:
-            print(f"wrote {out}/")
+        if out.dir is not None:
+            print(f"wrote {out.dir}/")
     if not r.converged:
         print("shimmy-jax calibrate: the least-squares solver did not converge (see the message)", file=sys.stderr)
         return 1

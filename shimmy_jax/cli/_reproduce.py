@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 import time
 
-from ._common import prepare_out, translate_errors
+from ._common import Output, translate_errors
 
 __all__ = ["register"]
 
@@ -19,7 +19,7 @@ def _cmd_reproduce(args) -> int:
     names = studies.available() if not args.only else [n.strip() for n in args.only.split(",") if n.strip()]
     with translate_errors({"study": "--only"}):
         mods = [studies.get(n) for n in names]
-    out = prepare_out(args.out, ["report.md"], args.force)  # writable, not a file, no earlier report
+    out = Output.open(args, ["report.md"]).dir  # writable, not a file, no earlier report
     results = []
     t0 = time.perf_counter()
     bar = tqdm(mods, desc="studies", unit="study", file=sys.stderr, disable=args.no_progress)

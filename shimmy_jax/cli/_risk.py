@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import csv
 import sys
 
 import numpy as np
@@ -10,18 +9,14 @@ import numpy as np
 from .._checks import parse_number
 from .._errors import ArgumentError
 from ._common import (
+    Output,
     add_devices_option,
     add_model_options,
     add_out_options,
-    atomic_path,
-    dumps_json,
     load_model_and_params,
     one_cpu_device,
-    prepare_out,
     refuse_given,
     store_refusal,
-    write_json,
-    write_text,
 )
 
 __all__ = ["register", "load_uncertain", "add_uncertain_option"]
@@ -143,7 +138,6 @@ def _cmd_risk(args) -> int:
     from ..analysis._arguments import check_speed_range
     from ..design.risk._risk import check_risk_args, risk
     from ..design.risk._samples import nominal
-    from ..plot._base import save_figure
     from ..plot._risk import plot_risk
 
     model, params = load_model_and_params(args)
@@ -171,8 +165,8 @@ def _cmd_risk(args) -> int:
               devices=devices, model=model)
     try:
         check_risk_args(params, dists, speeds, **kw)  # every option, before any file
-        out = prepare_out(args.out, FILES, args.force, command="risk", resumable=True)
-        result = risk(params, dists, speeds, out_dir=out / CHUNK_DIR, overwrite=args.force,
+        out = Output.open(args, FILES, command="risk", resumable=True)
+        result = risk(params, dists, speeds, out_dir=out.path(CHUNK_DIR), overwrite=args.force,
                       progress=not args.no_progress, **kw)
     except ArgumentError as exc:
         if exc.key == "out_dir":
@@ -181,35 +175,31 @@ def _cmd_risk(args) -> int:
             raise ArgumentError(_FLAGS[exc.key], exc.value, exc.accepted, exc.reason) from None
         raise
 
-    with atomic_path(out / "risk.csv") as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(["speed [m/s]", "speed [km/h]", "samples that shimmy", "samples", "p_unstable", "ci95_low",
-                    "ci95_high"])
-        for i, V in enumerate(result.speeds_mps):
-            w.writerow([repr(float(V)), repr(float(V) * 3.6), int(result.unstable_counts[i]), result.samples,
-                        repr(float(result.p_unstable[i])), repr(float(result.ci95_low[i])),
-                        repr(float(result.ci95_high[i]))])
+    out.csv("risk.csv", ["speed [m/s]", "speed [km/h]", "samples that shimmy", "samples", "p_unstable", "ci95_low",
+                         "ci95_high"],
+            ([repr(float(V)), repr(float(V) * 3.6), int(result.unstable_counts[i]), result.samples,
+              repr(float(result.p_unstable[i])), repr(float(result.ci95_low[i])), repr(float(result.ci95_high[i]))]
+             for i, V in enumerate(result.speeds_mps)))
     data = result.to_json_dict()
-    write_json(out / "risk.json", dict(
+    out.data("risk.json", dict(
         data, p_any=result.p_any, p_any_ci95=list(result.p_any_ci95), drivers_measure=result.drivers_measure,
         drivers_speed_mps=result.drivers_speed_mps, failed_samples=result.failed, stopped_by=result.stopped_by,
         unstable_counts=result.unstable_counts.tolist(), settings=result.settings,
         timing={"run_s": result.run_s, "chunks_computed": result.chunks_computed,
                 "chunks_reused": result.chunks_reused}))
-    with atomic_path(out / "risk.png") as tmp:
-        save_figure(plot_risk(result), tmp)
-    write_text(out / "params.toml", nominal(params, dists, load_rule=args.load_rule).to_toml())
+    out.figure("risk.png", plot_risk(result))
+    out.params(nominal(params, dists, load_rule=args.load_rule))
     if args.json:
-        sys.stdout.write(dumps_json(data) + "\n")
+        out.emit(data)
     else:
-        print(result.summary() + f"; wrote {out}/")
+        print(result.summary() + out.wrote())
     if result.stopped_by == "max_samples":
         print(f"shimmy-jax risk: warning: --target-ci {target:g} not reached within --max-samples "
               f"{args.max_samples} (widest interval {result.widest_ci:.4g})", file=sys.stderr)
     if result.failed:
         every = result.failed == result.samples  # nothing was measured: no probability to report
         print(f"shimmy-jax risk: {'error: every sample failed' if every else 'warning'}: {result.failed} of "
-              f"{result.samples} samples failed (counted as shimmying; see {out / 'risk.json'})", file=sys.stderr)
+              f"{result.samples} samples failed (counted as shimmying; see {out.path('risk.json')})", file=sys.stderr)
         if every:
             return 1
     return 0

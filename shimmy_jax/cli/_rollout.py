@@ -7,18 +7,14 @@ import sys
 from .._checks import check_psi0, parse_number
 from .._errors import ArgumentError
 from ._common import (
+    Output,
     add_devices_option,
     add_model_options,
     add_out_options,
-    atomic_path,
-    dumps_json,
     finish_tuning,
     load_model_and_params,
     one_cpu_device,
-    prepare_out,
     store_refusal,
-    write_json,
-    write_text,
 )
 
 __all__ = ["register", "add_profile_options", "profile_from_args", "FLAGS"]
@@ -175,7 +171,6 @@ def _cmd_rollout(args) -> int:
     import numpy as np
 
     from ..analysis._frozen_band import frozen_band
-    from ..plot._base import save_figure
     from ..plot._rollout import plot_rollout
     from ..simulation.rollout._rollout import check_rollout_args, rollout
 
@@ -189,13 +184,13 @@ def _cmd_rollout(args) -> int:
     devices = one_cpu_device(args)
     with translate():
         checked = check_rollout_args(params, profile, keep=keep, chunk_size=args.chunk_size, **kw)  # before any file
-    out = prepare_out(args.out, FILES, args.force, command="rollout")
+    out = Output.open(args, FILES, command="rollout")
     if not args.no_progress:
         print(f"shimmy-jax rollout: {n_runs} run(s) of {checked['t_final']:.4g} s in chunks of "
               f"{min(checked['chunk_size'], n_runs)} ...", file=sys.stderr, flush=True)
     try:
         with translate():
-            result = rollout(params, profile, keep=keep, chunk_size=args.chunk_size, out_dir=out / CHUNK_DIR,
+            result = rollout(params, profile, keep=keep, chunk_size=args.chunk_size, out_dir=out.path(CHUNK_DIR),
                              overwrite=args.force, progress=not args.no_progress, devices=devices, **kw)
     except ArgumentError as exc:
         if exc.key == "out_dir":
@@ -205,27 +200,26 @@ def _cmd_rollout(args) -> int:
     band = frozen_band(
         params, 0.5, min(model.max_speed, max(90.0, 1.2 * float(np.nanmax(result.speed_mps)))), model=model,
     )
-    with atomic_path(out / "rollout.csv") as tmp:
+    with out.file("rollout.csv") as tmp:
         result.to_csv(tmp)
-    with atomic_path(out / "rollout.png") as tmp:
-        save_figure(plot_rollout(result, band), tmp)
-    write_text(out / "params.toml", params.to_toml())
+    out.figure("rollout.png", plot_rollout(result, band))
+    out.params(params)
     data = {"runs": result.runs(), "band_mps": band}
     runs_full = []
     for run, idx in zip(result.runs(), np.ndindex(result.status.shape)):
         runs_full.append(dict(run, realisation=idx[1], above_threshold_at_end=bool(result.above_at_end[idx]),
                               t_end_s=float(result.t_end_s[idx]), steps=int(result.num_steps[idx])))
-    write_json(out / "rollout.json", {"runs": runs_full, "band_mps": band, "settings": result.settings,
-                                      "kept_histories": [list(k) for k in result.kept],
-                                      "timing": {"compile_s": result.compile_s, "run_s": result.run_s,
-                                                 "chunks_computed": result.chunks_computed,
-                                                 "chunks_reused": result.chunks_reused}})
+    out.data("rollout.json", {"runs": runs_full, "band_mps": band, "settings": result.settings,
+                              "kept_histories": [list(k) for k in result.kept],
+                              "timing": {"compile_s": result.compile_s, "run_s": result.run_s,
+                                         "chunks_computed": result.chunks_computed,
+                                         "chunks_reused": result.chunks_reused}})
     if args.json:
-        sys.stdout.write(dumps_json(data) + "\n")
+        out.emit(data)
     else:
         print(result.summary())
         print("frozen-speed unstable band: " + (", ".join(f"{lo:.4g}-{hi:.4g} m/s ({lo * 3.6:.4g}-{hi * 3.6:.4g} km/h)"
-                                                          for lo, hi in band) or "none") + f"; wrote {out}/")
+                                                          for lo, hi in band) or "none") + out.wrote())
     if not result.ok:
         bad = int(np.sum(result.status != 0))
         print(f"shimmy-jax rollout: {'error' if bad == result.status.size else 'warning'}: {bad} of "
@@ -265,7 +259,7 @@ def cmd_tune_rollout(args) -> int:
         psi0 = abs(kw["psi0"])
         if amplitude <= psi0:
             raise ArgumentError("--amplitude", amplitude, f"an amplitude > |--psi0| = {psi0:g} rad")
-        out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
+        out = Output.open(args, files, command=args.command, optional=True)
         with translate():
             r = tune_damper_rollout(params, profile, amplitude, model=model, c_bounds=(args.c_min, args.c_max), **kw)
     except ArgumentError as exc:
@@ -273,7 +267,7 @@ def cmd_tune_rollout(args) -> int:
             raise ArgumentError(flags[exc.key], exc.value, exc.accepted, exc.reason) from None
         raise
     data = r.to_json_dict()
-    if out is not None:
-        write_json(out / "tuning_rollout.json", dict(data, message=r.message, bracket=list(r.bracket), log=r.log))
-        write_text(out / "tuned_params.toml", r.params.to_toml())
+    if out.dir is not None:
+        out.data("tuning_rollout.json", dict(data, message=r.message, bracket=list(r.bracket), log=r.log))
+        out.params(r.params, "tuned_params.toml")
     return finish_tuning(args, r, out, data)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import csv
 import sys
 
 import numpy as np
@@ -11,13 +10,9 @@ import numpy as np
 from .._checks import parse_number
 from .._errors import ArgumentError
 from ._common import (
+    Output,
     add_model_options,
-    atomic_path,
-    dumps_json,
     load_model_and_params,
-    prepare_out,
-    write_json,
-    write_text,
 )
 
 __all__ = ["register"]
@@ -82,10 +77,8 @@ def _cmd_stability(args) -> int:
     if y != "speed":
         params.check_key(y)
     y_lo, y_hi = _axis_range(params, y, None, None, (v_min, v_max), "map-y") if args.out is not None else (0, 0)
-    out = None
-    if args.out is not None:
-        files = ["stability.json", "root_locus.png", "stability_map.png", "params.toml"]
-        out = prepare_out(args.out, files, args.force, command=args.command)
+    files = ["stability.json", "root_locus.png", "stability_map.png", "params.toml"]
+    out = Output.open(args, files, command=args.command, optional=True)
     result = st.critical_speeds(params, v_min, v_max, n_grid=n_grid, model=model)
     report = result.report()
     sens = []
@@ -108,7 +101,7 @@ def _cmd_stability(args) -> int:
             obj["sensitivities"] = sens_json
         if freeplay is not None:
             obj["freeplay"] = freeplay
-        print(dumps_json(obj))
+        out.emit(obj)
     else:
         print(report.table())
         if freeplay is not None:
@@ -120,8 +113,8 @@ def _cmd_stability(args) -> int:
             for k, d in top:
                 print(f"  {k:>8}: {d:+.6e} (m/s)/({params.INFO[k].unit})")
         print(f"search: {n_grid}-point grid, compile {result.compile_s:.3g} s, run {result.run_s * 1e3:.3g} ms")
-    if out is not None:
-        from ..plot._stability import plot_root_locus, plot_stability_map, save_figure
+    if out.dir is not None:
+        from ..plot._stability import plot_root_locus, plot_stability_map
 
         obj = report.to_json_dict()
         obj.update({"model": model.name, "variant": getattr(model, "variant", ""), "v_min_mps": v_min,
@@ -130,19 +123,17 @@ def _cmd_stability(args) -> int:
             obj["sensitivities"] = sens_json
         if freeplay is not None:
             obj["freeplay"] = freeplay
-        write_json(out / "stability.json", obj)
+        out.data("stability.json", obj)
         locus = st.root_locus(params, np.linspace(v_min, v_max, 300), model=model)
         title = f"{model.name}: {report.verdict()}"
-        with atomic_path(out / "root_locus.png") as tmp:
-            save_figure(plot_root_locus(locus, report, title=title), tmp)
+        out.figure("root_locus.png", plot_root_locus(locus, report, title=title))
         xs, ys = np.linspace(v_min, v_max, n_map), np.linspace(y_lo, y_hi, n_map)
         smap = st.stability_map(params, "speed", xs, y, ys, model=model)
         hopf = st.hopf_curve(params, y, ys, v_min, v_max, load_rule=smap.load_rule, n_grid=n_grid, model=model)
-        with atomic_path(out / "stability_map.png") as tmp:
-            save_figure(plot_stability_map(smap, hopf, title=f"{model.name}: speed x {y}"), tmp)
-        write_text(out / "params.toml", params.to_toml())
+        out.figure("stability_map.png", plot_stability_map(smap, hopf, title=f"{model.name}: speed x {y}"))
+        out.params(params)
         if not args.json:
-            print(f"wrote {out}/")
+            print(f"wrote {out.dir}/")
     return 0
 
 
@@ -160,7 +151,7 @@ def _freeplay_text(fp: dict) -> str:
 # ----- stability-map --------------------------------------------------------------------------
 def _cmd_stability_map(args) -> int:
     from ..analysis import _maps as st
-    from ..plot._stability import plot_stability_map, save_figure
+    from ..plot._stability import plot_stability_map
 
     model, params = load_model_and_params(args)
     if args.x == args.y:
@@ -178,26 +169,22 @@ def _cmd_stability_map(args) -> int:
         if args.speed is None:
             raise ArgumentError("--speed", None, "a speed > 0 m/s when neither --x nor --y is speed")
         speed = parse_number("--speed", args.speed, "positive", "m/s")
-    out = prepare_out(args.out, ["stability_map.csv", "stability_map.png", "summary.json", "params.toml"],
-                      args.force, command=args.command)
+    out = Output.open(args, ["stability_map.csv", "stability_map.png", "summary.json", "params.toml"],
+                      command=args.command)
     xs, ys = np.linspace(x_lo, x_hi, nx), np.linspace(y_lo, y_hi, ny)
     load_rule = False if args.fixed_load else None
     smap = st.stability_map(params, args.x, xs, args.y, ys, speed=speed, load_rule=load_rule, model=model)
     hopf = None
     if args.x == "speed":
         hopf = st.hopf_curve(params, args.y, ys, x_lo, x_hi, load_rule=smap.load_rule, model=model)
-    with atomic_path(out / "stability_map.csv") as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow([f"{args.x} [{smap.units[0]}]", f"{args.y} [{smap.units[1]}]", "max_real_part [1/s]",
-                    "least_damped_mode"])
-        for j, yv in enumerate(ys):
-            for i, xv in enumerate(xs):
-                w.writerow([repr(float(xv)), repr(float(yv)), repr(float(smap.max_real_part[j, i])),
-                            smap.mode_names[int(smap.least_damped_mode[j, i])]])
+    out.csv("stability_map.csv", [f"{args.x} [{smap.units[0]}]", f"{args.y} [{smap.units[1]}]", "max_real_part [1/s]",
+                                  "least_damped_mode"],
+            ([repr(float(xv)), repr(float(yv)), repr(float(smap.max_real_part[j, i])),
+              smap.mode_names[int(smap.least_damped_mode[j, i])]]
+             for j, yv in enumerate(ys) for i, xv in enumerate(xs)))
     title = f"{model.name}: {args.x} x {args.y}" + (" (F_z = M_s g)" if smap.load_rule else "")
-    with atomic_path(out / "stability_map.png") as tmp:
-        save_figure(plot_stability_map(smap, hopf, title=title), tmp)
-    write_text(out / "params.toml", params.to_toml())
+    out.figure("stability_map.png", plot_stability_map(smap, hopf, title=title))
+    out.params(params)
     unstable = float(np.mean(smap.max_real_part > 0))
     summary = {
         "model": model.name, "variant": getattr(model, "variant", ""), "x": args.x, "y": args.y,
@@ -210,16 +197,16 @@ def _cmd_stability_map(args) -> int:
         summary["hopf_curve"] = [
             {args.y: float(yv), "critical_speeds_mps": hopf.report(j).critical_speeds_mps} for j, yv in enumerate(ys)
         ]
-    write_json(out / "summary.json", summary)
+    out.data("summary.json", summary)
     print(f"stability map {args.x} x {args.y} ({nx} x {ny}): unstable on {unstable:.1%} of the grid, "
           f"largest real part {summary['max_real_part']:.6g} 1/s, run {smap.run_s:.3g} s "
-          f"(compile {smap.compile_s:.3g} s); wrote {out}/")
+          f"(compile {smap.compile_s:.3g} s)" + out.wrote())
     bad = int(np.sum(~np.isfinite(smap.max_real_part)))
     if bad:
         every = bad == smap.max_real_part.size
         print(f"shimmy-jax stability-map: {'error: every grid point' if every else 'warning: some grid points'} "
               f"gave non-finite eigenvalues: {bad} of {smap.max_real_part.size} (their rows in "
-              f"{out / 'stability_map.csv'})", file=sys.stderr)
+              f"{out.path('stability_map.csv')})", file=sys.stderr)
         if every:
             return 1
     return 0

@@ -2,24 +2,19 @@
 
 from __future__ import annotations
 
-import csv
 import sys
 
 from .._checks import check_psi0, parse_number
 from .._errors import ArgumentError
 from ._common import (
+    Output,
     add_devices_option,
     add_model_options,
     add_out_options,
-    atomic_path,
-    dumps_json,
     load_model_and_params,
-    prepare_out,
     refuse_given,
     store_refusal,
     sweep_devices,
-    write_json,
-    write_text,
 )
 
 __all__ = ["register"]
@@ -159,7 +154,6 @@ def _cmd_sweep(args) -> int:
 
     # Imported before any work (not where the figure is drawn): a plotting install that fails to import
     # fails at once, not after a long sweep.
-    from ..plot._base import save_figure
     from ..plot._sweep import plot_amplitude_vs_speed
 
     model, params = load_model_and_params(args)
@@ -183,18 +177,17 @@ def _cmd_sweep(args) -> int:
     rtol = parse_number("--rtol", args.rtol, "positive")
     atol = parse_number("--atol", args.atol, "positive")
     devices = sweep_devices(args)
-    out = prepare_out(args.out, FILES, args.force, command="sweep")
-    chunks = out / CHUNK_DIR  # --force starts over there, once the sweep holds the directory's lock
+    out = Output.open(args, FILES, command="sweep")
+    chunks = out.path(CHUNK_DIR)  # --force starts over there, once the sweep holds the directory's lock
 
     speeds = np.linspace(v_min, v_max, args.n_v)
     result = _run_sweep(args, model, params, speeds, runway, realisations, t_final, window, psi0, rtol, atol, chunks,
                         devices)
-    data = _write_results(out, result, params, several, level, save_figure=save_figure,
-                          plot_amplitude_vs_speed=plot_amplitude_vs_speed)
+    data = _write_results(out, result, params, several, level, plot_amplitude_vs_speed=plot_amplitude_vs_speed)
     if args.json:
-        sys.stdout.write(dumps_json(data) + "\n")
+        out.emit(data)
     else:
-        print(result.summary() + f"; wrote {out}/")
+        print(result.summary() + out.wrote())
     return _report_failures(result, out)
 
 
@@ -249,12 +242,12 @@ def _run_sweep(args, model, params, speeds, runway, realisations, t_final, windo
         raise
 
 
-def _write_results(out, result, params, several: bool, level, *, save_figure, plot_amplitude_vs_speed) -> dict:
+def _write_results(out, result, params, several: bool, level, *, plot_amplitude_vs_speed) -> dict:
     """Writes amplitudes.csv, sweep.json, amplitude_vs_speed.png and params.toml; returns the --json object.
 
-    `save_figure` and `plot_amplitude_vs_speed` are the plot functions `_cmd_sweep` imported before the sweep.
+    `plot_amplitude_vs_speed` is the plot function `_cmd_sweep` imported before the sweep.
     """
-    _write_amplitudes(out / "amplitudes.csv", result, several)
+    _write_amplitudes(out, result, several)
     data = result.to_json_dict()
     if several:  # the smallest disturbance that ends above `level` (per speed and realisation)
         data["threshold_psi0_rad"] = _none_nan(result.threshold_disturbance(level).tolist())
@@ -262,30 +255,29 @@ def _write_results(out, result, params, several: bool, level, *, save_figure, pl
     full = dict(data, smooth_amplitude_rad=_none_nan(result.smooth_amplitude_rad.tolist()),
                 settings=result.settings,
                 failures=[{"index": list(i), "status": s, "t_end_s": t} for i, s, t in result.failures()])
-    write_json(out / "sweep.json", full)
-    with atomic_path(out / "amplitude_vs_speed.png") as tmp:
-        save_figure(plot_amplitude_vs_speed(result), tmp)
-    write_text(out / "params.toml", params.to_toml())
+    out.data("sweep.json", full)
+    out.figure("amplitude_vs_speed.png", plot_amplitude_vs_speed(result))
+    out.params(params)
     return data
 
 
-def _write_amplitudes(path, result, several: bool) -> None:
+def _write_amplitudes(out, result, several: bool) -> None:
     """amplitudes.csv: one row per speed, realisation (and disturbance, with several --psi0)."""
     from ..simulation._solve import STATUS_NAMES
 
-    with atomic_path(path) as tmp, tmp.open("w", newline="", encoding="utf-8") as fh:
-        w = csv.writer(fh)
-        w.writerow(["speed [m/s]", "speed [km/h]", "realisation"] + (["psi0 [rad]"] if several else [])
-                   + ["amplitude [rad]", "smooth amplitude [rad]", "status", "t_end [s]", "steps"])
+    def rows():
         for i, V in enumerate(result.speeds_mps):
             for r in range(result.amplitude_rad.shape[1]):
                 for d in range(len(result.psi0_rad) if several else 1):
                     j = (i, r, d) if several else (i, r)
-                    w.writerow([repr(float(V)), repr(float(V) * 3.6), r]
-                               + ([repr(float(result.psi0_rad[d]))] if several else [])
-                               + [repr(float(result.amplitude_rad[j])), repr(float(result.smooth_amplitude_rad[j])),
-                                  STATUS_NAMES[result.status[j]], repr(float(result.t_end_s[j])),
-                                  int(result.num_steps[j])])
+                    yield ([repr(float(V)), repr(float(V) * 3.6), r]
+                           + ([repr(float(result.psi0_rad[d]))] if several else [])
+                           + [repr(float(result.amplitude_rad[j])), repr(float(result.smooth_amplitude_rad[j])),
+                              STATUS_NAMES[result.status[j]], repr(float(result.t_end_s[j])),
+                              int(result.num_steps[j])])
+
+    out.csv("amplitudes.csv", ["speed [m/s]", "speed [km/h]", "realisation"] + (["psi0 [rad]"] if several else [])
+            + ["amplitude [rad]", "smooth amplitude [rad]", "status", "t_end [s]", "steps"], rows())
 
 
 def _report_failures(result, out) -> int:
@@ -299,7 +291,7 @@ def _report_failures(result, out) -> int:
         every = len(failures) == result.status.size
         print(f"shimmy-jax sweep: {'error: every run failed' if every else 'warning: some runs failed'}: "
               f"{len(failures)} of {result.status.size} ({by_status}; status per run in "
-              f"{out / 'amplitudes.csv'})", file=sys.stderr)
+              f"{out.path('amplitudes.csv')})", file=sys.stderr)
         if every:
             return 1
     return 0

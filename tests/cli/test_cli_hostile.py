@@ -108,7 +108,7 @@ def test_simulate_failed_solve_strict_json(tmp_path, capsys):
                         lambda c: st.one_of(st.lists(c, max_size=3), st.dictionaries(st.text(max_size=3), c,
                                                                                      max_size=3)), max_leaves=10))
 def test_dumps_json_is_strict(obj):
-    from shimmy_jax.cli._common import dumps_json
+    from shimmy_jax.cli._output import dumps_json
 
     back = _strict_loads(dumps_json(obj))
     json.dumps(back, allow_nan=False)  # nothing non-finite survived

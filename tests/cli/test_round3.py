@@ -129,7 +129,7 @@ def test_risk_huge_chunk_refused_with_estimate(tmp_path, capsys):
 def test_risk_chunk_memory_estimate_near_measured(monkeypatch):
     """The estimate per stability sample against the measured growth of the peak RSS (41.7 KB per sample,
     2048 to 16384 samples x 10 speeds, NLG5, 2026-12-18): within a factor of 2 either way."""
-    from shimmy_jax.design import _risk
+    from shimmy_jax.design.risk import _risk
 
     monkeypatch.setattr(_risk, "memory_limit_bytes", lambda: 1)
     with pytest.raises(sj.ArgumentError) as exc:
@@ -368,15 +368,16 @@ def test_tune_rollout_feasible_at_the_cap_exits_0(capsys):
     from types import SimpleNamespace
 
     from shimmy_jax.cli._common import finish_tuning
+    from shimmy_jax.cli._output import Output
     from shimmy_jax.design._rollout_tuning import RolloutTuneResult
 
     p = sj.NLG5Params.defaults()
     args = SimpleNamespace(json=True)
     capped = RolloutTuneResult(40.0, 0.04, 0.05, (30.0, 40.0), False, "stopped after 12 evaluations", [], p)
-    assert finish_tuning(args, capped, None, capped.to_json_dict()) == 0
+    assert finish_tuning(args, capped, Output(None, json=True), capped.to_json_dict()) == 0
     assert "warning" in capsys.readouterr().err
     none = RolloutTuneResult(2000.0, 0.3, 0.05, (2000.0, 2000.0), False, "no design inside the bounds", [], p)
-    assert finish_tuning(args, none, None, none.to_json_dict()) == 1
+    assert finish_tuning(args, none, Output(None, json=True), none.to_json_dict()) == 1
 
 
 # ----- 14. messages -----------------------------------------------------------------------------------------
@@ -531,6 +532,7 @@ def test_tune_rollout_stopped_by_its_cap_is_a_design(capsys):
     from types import SimpleNamespace
 
     from shimmy_jax.cli._common import finish_tuning
+    from shimmy_jax.cli._output import Output
 
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
     prof = sj.linear_speed(40.0, decel=15.0, v_end=31.0)
@@ -538,4 +540,4 @@ def test_tune_rollout_stopped_by_its_cap_is_a_design(capsys):
     r = sj.tune_damper_rollout(p, prof, 0.05, max_evaluations=3, **kw)
     assert not r.converged and r.feasible and "max_evaluations" in r.message
     assert sj.rollout(r.params, prof, **kw).max_amplitude_rad[0, 0, 0] <= 0.05
-    assert finish_tuning(SimpleNamespace(json=True), r, None, r.to_json_dict()) == 0
+    assert finish_tuning(SimpleNamespace(json=True), r, Output(None, json=True), r.to_json_dict()) == 0

@@ -156,7 +156,7 @@ def test_lockstep_default_blocks_bit_identical_across_chunk_sizes():
 def test_absurd_run_length_refused_up_front_with_the_estimate(tmp_path, capsys, monkeypatch):
     """t_final = 1e12 s needs 2.5e16 steps per run: refused before anything is compiled or solved."""
     from shimmy_jax.cli import main
-    from shimmy_jax.simulation import _lanes
+    from shimmy_jax.simulation.sweep import _lanes
 
     def no_solve(*args, **kwargs):
         raise AssertionError("a sweep was started")
