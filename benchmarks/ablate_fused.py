@@ -21,9 +21,7 @@ import platform
 import time
 
 import numpy as np
-
-N_SPEEDS, V_MIN, V_MAX, T_FINAL, WINDOW, DT_SAMPLE = 1000, 1.0, 80.0, 3.0, 1.0, 5e-4
-RTOL, ATOL, PSI0 = 1e-6, 1e-9, 1e-3
+from _standard import ATOL, DT_SAMPLE, N_SPEEDS, PSI0, RTOL, T_FINAL, V_MAX, V_MIN, WINDOW, standard_params
 
 
 def _variants(_fused):
@@ -99,8 +97,8 @@ def _solver(model, params, block, oob_none, runway=None):
     import jax.numpy as jnp
 
     import shimmy_jax as sj
-    from shimmy_jax.simulation.sweep import _fused
     from shimmy_jax.simulation._metrics import window_grid
+    from shimmy_jax.simulation.sweep import _fused
 
     ts = jnp.asarray(window_grid(T_FINAL, WINDOW, DT_SAMPLE))
     n = ts.shape[0]
@@ -141,7 +139,7 @@ def _run_variant(changes, block, repeats, lanes=None, runway=None):
     from shimmy_jax.simulation.sweep import _fused
 
     model = sj.NLG5()
-    params = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
+    params = standard_params()
     speeds, rows = (np.linspace(V_MIN, V_MAX, N_SPEEDS), np.zeros(N_SPEEDS, np.int32)) if lanes is None else lanes
     n_lanes = speeds.size
     n_blocks = -(-n_lanes // block)

@@ -10,14 +10,14 @@ import platform
 import time
 
 import numpy as np
+from _standard import standard_params
 
-import shimmy_jax as sj
 from shimmy_jax.analysis._continuation import continue_cycles
 from shimmy_jax.analysis._shooting import cycle_guess_from_simulation, find_cycle
 
 
 def main():
-    p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
+    p = standard_params()
     print(f"machine: {platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.2f}; "
           f"date {time.strftime('%Y-%m-%d')}")
     t0 = time.perf_counter()

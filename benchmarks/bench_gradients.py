@@ -25,6 +25,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+from _standard import standard_params
 
 import shimmy_jax as sj
 from shimmy_jax.simulation._gradients import STIFFNESS_DAMPING, _amplitude_core, _batch_values_and_grads, _stack_runways
@@ -58,7 +59,7 @@ def main() -> None:
     ap.add_argument("--speeds", type=int, default=4, help="speeds in the batch (default 4, 15-50 m/s)")
     args = ap.parse_args()
     model = sj.NLG5()
-    params = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
+    params = standard_params()
     settings = AmplitudeSettings(t_final=args.t_final, window=args.t_final / 3)
     speeds = jnp.linspace(15.0, 50.0, args.speeds)
     flat = sj.FlatRunway()

@@ -16,7 +16,7 @@ import os, resource, sys, time, jax
 jax.config.update("jax_num_cpu_devices", os.cpu_count() or 1)  # the fused blocks on every core, as the CLI does
 import numpy as np, shimmy_jax as sj
 n = int(sys.argv[1])
-p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
+p = standard_params()
 t0 = time.perf_counter()
 res = sj.sweep(p, np.linspace(1.0, 80.0, n), None, 1, t_final=0.3, window=0.1, chunk_size=2000, progress=False)
 peak_kib = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

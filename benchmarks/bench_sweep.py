@@ -25,21 +25,12 @@ import datetime
 import math
 import os
 import platform
-import sys
 import time
 
 import numpy as np
+from _standard import ATOL, N_SPEEDS, PSI0, RTOL, T_FINAL, V_MAX, V_MIN, standard_params
 
-N_SPEEDS, V_MIN, V_MAX = 1000, 1.0, 80.0
-T_FINAL, RTOL, ATOL, PSI0 = 3.0, 1e-6, 1e-9, 1e-3
 SCIPY_SPEEDS = (1.0, 20.0, 40.0, 60.0, 80.0)
-
-
-def standard_params():
-    import shimmy_jax as sj
-
-    return sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
-
 
 def run_sweep(strategy, speeds=None, runway=None, realisations=1, **kw):
     import shimmy_jax as sj
@@ -213,5 +204,4 @@ def main():
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     main()

@@ -3,7 +3,7 @@
 The benchmark prints shimmy_jax's sweep time next to this plain compiled loop: one adaptive
 Dopri5 solve per speed, written out by hand, compiled by numba and run in parallel over the
 lanes (`numba.prange`). It solves the flat-runway reference model of the five-DOF gear
-(`bench_sweep.numpy_rhs`, the same equations as `shimmy_jax.NLG5`) and does the very solve that
+(the same equations as `shimmy_jax.NLG5` and `bench_sweep.numpy_rhs`) and does the very solve that
 the sweep's "vmap" strategy does with `diffrax.Dopri5()` and the default
 `diffrax.PIDController(rtol, atol)`, `dt0=None`:
 
@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import time
 
 import diffrax
@@ -286,8 +285,7 @@ def numba_sweep(params: dict, speeds: np.ndarray, t_final=3.0, window=1.0, dt_sa
 
 
 def main():
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-    import bench_sweep as bs
+    import _standard as bs
 
     import shimmy_jax as sj
 

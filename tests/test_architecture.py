@@ -184,3 +184,23 @@ def test_the_checks_see_a_cycle_and_a_flag():
     assert FLAG.search("use --set K=V") and FLAG.search("(--params)") and not FLAG.search("x --> y")
     assert not FLAG.search("a - b") and not FLAG.search("1e--3")
     assert _imports("shimmy_jax.cli") >= {"shimmy_jax.cli._common", "shimmy_jax._interrupts"}
+
+
+BENCHMARKS = PACKAGE.parent / "benchmarks"
+
+
+def test_benchmarks_share_a_module_and_never_import_each_other():
+    """A benchmark script imports the shared modules (`_name.py`) and the baselines it measures against, never
+    a script that imports it back, directly or round a loop."""
+    scripts = {p.stem: ast.parse(p.read_text(encoding="utf-8")) for p in sorted(BENCHMARKS.glob("*.py"))}
+    graph = {}
+    for name, tree in scripts.items():
+        found = set()
+        for node in ast.walk(tree):
+            if isinstance(node, ast.ImportFrom) and node.module and not node.level:
+                found.add(node.module.split(".")[0])
+            elif isinstance(node, ast.Import):
+                found |= {alias.name.split(".")[0] for alias in node.names}
+        graph[name] = {m for m in found if m in scripts and m != name}
+    assert "_standard" in scripts and any("_standard" in deps for deps in graph.values())
+    assert _cycles(graph) == []
