@@ -23,8 +23,15 @@ _LABELS = {
 
 
 def save_figure(fig, path: str | Path) -> Path:
+    """Writes `fig` as a PNG (130 dpi) and closes it.
+
+    A figure with a layout engine (constrained layout: every figure of the package but three) already
+    fits its labels inside the canvas, so it is saved as laid out; `bbox_inches="tight"`, which
+    draws the whole figure a second time to measure it (a sixth of the saving time), is kept for
+    the figures without one.
+    """
     path = Path(path)
-    fig.savefig(path, dpi=130, bbox_inches="tight")
+    fig.savefig(path, dpi=130, bbox_inches=None if fig.get_layout_engine() is not None else "tight")
     plt.close(fig)
     return path
 
