@@ -1,0 +1,49 @@
+"""The second and third derivatives of a vector field as multilinear forms, from nested `jax.jvp`.
+
+For a real vector field f at a point x,
+
+    B(u, v)    = d^2/ds dt f(x + s u + t v)             at s = t = 0,
+    C(u, v, w) = d^3/dr ds dt f(x + r u + s v + t w)    at r = s = t = 0,
+
+are symmetric and multilinear. Each is a `jax.jvp` of a `jax.jvp` (of a `jax.jvp`): exact to round-off,
+no hand-written derivatives. Complex arguments (eigenvectors) are expanded by multilinearity into
+real and imaginary parts, `B(a + i b, c + i d) = B(a, c) - B(b, d) + i (B(a, d) + B(b, c))`, so the
+model's vector field is only ever evaluated on real states (it may compare and branch on them).
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import jax
+import jax.numpy as jnp
+
+__all__ = ["second_derivative", "third_derivative"]
+
+
+def _b_real(f, x, u, v):
+    return jax.jvp(lambda y: jax.jvp(f, (y,), (v,))[1], (x,), (u,))[1]
+
+
+def _c_real(f, x, u, v, w):
+    return jax.jvp(lambda y: _b_real(f, y, v, w), (x,), (u,))[1]
+
+
+def _complex_form(form, f, x, vectors):
+    """The multilinear `form` at complex `vectors`, summed over their real and imaginary parts."""
+    vectors = [jnp.asarray(v, jnp.complex128) for v in vectors]
+    total = jnp.zeros(x.shape, jnp.complex128)
+    for parts in itertools.product((0, 1), repeat=len(vectors)):
+        args = [v.imag if k else v.real for v, k in zip(vectors, parts)]
+        total = total + (1j ** sum(parts)) * form(f, x, *args)
+    return total
+
+
+def second_derivative(f, x, u, v):
+    """B(u, v) of f at x (complex u, v allowed; the result is complex)."""
+    return _complex_form(_b_real, f, x, (u, v))
+
+
+def third_derivative(f, x, u, v, w):
+    """C(u, v, w) of f at x (complex arguments allowed; the result is complex)."""
+    return _complex_form(_c_real, f, x, (u, v, w))
