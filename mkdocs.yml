@@ -73,6 +73,7 @@ nav:
       - Sweeps: sweeps.md
       - Stability: stability.md
       - Limit cycles: cycles.md
+      - Criticality: criticality.md
       - Freeplay, friction, dampers: freeplay.md
       - Rollouts and take-off runs: rollout.md
       - Risk under uncertainty: risk.md
@@ -95,6 +96,7 @@ nav:
       - Runways: reference/runways.md
       - Stability: reference/stability.md
       - Limit cycles: reference/cycles.md
+      - Criticality: reference/criticality.md
       - Rollouts: reference/rollouts.md
       - Risk: reference/risk.md
       - Gradients and design: reference/design.md

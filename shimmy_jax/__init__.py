@@ -42,6 +42,10 @@ from .analysis._sensitivity import critical_speed_sensitivities as critical_spee
 from .analysis._shooting import Cycle as Cycle
 from .analysis._shooting import find_cycle as find_cycle
 from .analysis._stability_report import StabilityReport as StabilityReport
+from .analysis.criticality._lyapunov import HopfPoint as HopfPoint
+from .analysis.criticality._lyapunov import first_lyapunov as first_lyapunov
+from .analysis.criticality._lyapunov import hopf_point as hopf_point
+from .analysis.criticality._lyapunov import lyapunov_gradients as lyapunov_gradients
 from .design._calibrate import CalibrationResult as CalibrationResult
 from .design._calibrate import calibrate as calibrate
 from .design._optimise import TuneResult as TuneResult

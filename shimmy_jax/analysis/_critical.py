@@ -31,6 +31,7 @@ from ._arguments import _check_params, _flatten_batch, check_speed_range
 from ._linearise import _linearise_checked, mode_labels, modes, spectral_abscissa
 from ._sensitivity import _check_on_axis, _sensitivity_sets
 from ._stability_report import StabilityReport, _unstable_intervals
+from .criticality._lyapunov import lyapunov_at_crossings
 
 __all__ = ["CriticalSpeeds", "critical_speeds"]
 
@@ -184,6 +185,18 @@ class CriticalSpeeds(JsonResult):
         return {key: np.where(valid, np.asarray(getattr(out, key)), np.nan).reshape(shape + (k,))
                 for key in self.params.keys()}
 
+    def _lyapunov(self, index) -> list[tuple]:
+        """(lyapunov_1, criticality) of each valid crossing of one set (`criticality._lyapunov`)."""
+        flat, _ = _flatten_batch(self.params)
+        k = self.valid.shape[-1]
+        row = int(np.ravel_multi_index(index, self.batch_shape)) if index != () else 0
+        one = jax.tree_util.tree_map(lambda x: x[row], flat)
+        valid = self.valid[index]
+        speeds = np.where(valid, self.speeds[index], self.grid[0])
+        is_hopf = valid & (self.frequency_hz[index] > 0)
+        pairs = lyapunov_at_crossings(self.model, one, speeds, is_hopf)
+        return [pairs[i] for i in range(k) if valid[i]]
+
     def report(self, index=()) -> StabilityReport:
         """The `StabilityReport` of one parameter set (`index` into the batch shape)."""
         index = tuple(np.atleast_1d(index)) if index != () else ()
@@ -194,8 +207,9 @@ class CriticalSpeeds(JsonResult):
         mode = self.mode[index][valid]
         crossings = [
             {"speed_mps": v, "mode": self.mode_names[int(m)],
-             "direction": "unstable" if d > 0 else "stable", "frequency_hz": float(f)}
-            for v, d, f, m in zip(speeds, dirs, freqs, mode)
+             "direction": "unstable" if d > 0 else "stable", "frequency_hz": float(f),
+             "lyapunov_1": l1, "criticality": kind}
+            for v, d, f, m, (l1, kind) in zip(speeds, dirs, freqs, mode, self._lyapunov(index))
         ]
         absc = self.grid_abscissa[index]
         v_min, v_max = float(self.grid[0]), float(self.grid[-1])

@@ -239,7 +239,8 @@ def register(sub) -> None:
         "find every speed in [--v-min, --v-max] where the largest real part of the eigenvalues crosses zero "
         "(refined to 1e-8 m/s), and name the crossing mode. Prints a table, or with --json one JSON object "
         '{"critical_speeds_mps": [...], "unstable_intervals_mps": [[lo, hi], ...], "crossings": [{"speed_mps", '
-        '"mode", "direction", "frequency_hz"}, ...], "max_real_part": r (1/s)}; an interval still unstable at '
+        '"mode", "direction", "frequency_hz", "lyapunov_1", "criticality"}, ...], "max_real_part": r (1/s)}; '
+        'an interval still unstable at '
         "--v-max ends at --v-max. With psi_freeplay > 0 the object also holds \"freeplay\": the linearisations "
         "inside the gap (what the eigenvalues at straight running see: almost no torsional stiffness) and "
         "outside it (full K_psi), and a note that freeplay shimmy is decided by the nonlinear analyses. "

@@ -11,6 +11,7 @@ the normal form predicts near the Hopf point.
 """
 
 import itertools
+import json
 import math
 
 import jax
@@ -211,3 +212,21 @@ def test_continued_branch_approaches_the_normal_form(standard_params):
     assert np.count_nonzero(near) >= 2
     ratio = branch.amplitude_rad[near] / point.predicted_amplitude_rad(branch.values[near])
     assert np.all(np.abs(ratio - 1) < 1e-2)
+
+
+# ----- the crossings of critical_speeds and stability --json ----------------------------------------
+def test_crossings_carry_l1_and_criticality(standard_params, capsys):
+    report = sj.critical_speeds(standard_params, 0.5, 90.0).report()
+    assert len(report.crossings) == 2
+    for c in report.crossings:
+        point = hopf_point(standard_params, c["speed_mps"])
+        assert c["lyapunov_1"] == pytest.approx(point.lyapunov_1, rel=1e-6)
+        assert c["criticality"] == point.criticality == "supercritical"
+    from shimmy_jax.cli import main
+    args = ["stability", "--set", "K_psi=20000", "--set", "C_psi=15", "--set", "M_s=750", "--load-rule", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert [c["criticality"] for c in out["crossings"]] == ["supercritical", "supercritical"]
+    assert out["crossings"][0]["lyapunov_1"] == pytest.approx(report.crossings[0]["lyapunov_1"], rel=1e-9)
+    assert set(out["crossings"][0]) == {"speed_mps", "mode", "direction", "frequency_hz", "lyapunov_1",
+                                        "criticality"}

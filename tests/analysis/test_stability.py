@@ -396,7 +396,7 @@ def test_cli_stability_json(capsys, standard_report):
     assert set(obj) == {"critical_speeds_mps", "unstable_intervals_mps", "crossings", "max_real_part"}
     assert obj["critical_speeds_mps"] == pytest.approx(standard_report.critical_speeds_mps, abs=1e-9)
     assert obj["crossings"][0]["mode"] == "torsion" and obj["crossings"][0]["direction"] == "unstable"
-    assert set(obj["crossings"][0]) == {"speed_mps", "mode", "direction", "frequency_hz"}
+    assert set(obj["crossings"][0]) == {"speed_mps", "mode", "direction", "frequency_hz", "lyapunov_1", "criticality"}
     assert len(obj["unstable_intervals_mps"]) == 1 and math.isfinite(obj["max_real_part"])
 
 

@@ -67,19 +67,27 @@ def pick_pair(A):
     return jnp.where(jnp.any(complex_), w[k], 0.0 + 0.0j), R[:, k]
 
 
-def _defining(model, params, x, c):
-    n = model.n_states
-    V, omega = x[0], x[1]
-    q = x[2:2 + n] + 1j * x[2 + n:]
-    A = jacobian_at(model, params, V)[0]
-    r = A @ q - 1j * omega * q
-    norm = jnp.vdot(c, q) - 1.0
-    return jnp.concatenate([r.real, r.imag, jnp.stack([norm.real, norm.imag])])
-
-
 def _newton_step(model, params, x, c):
-    G = _defining(model, params, x, c)
-    J = jax.jacfwd(lambda z: _defining(model, params, z, c))(x)
+    """One Newton step on the defining system, its Jacobian written out from A and dA/dV q."""
+    n = model.n_states
+    V, omega, qr, qi = x[0], x[1], x[2:2 + n], x[2 + n:]
+    A = jacobian_at(model, params, V)[0]
+
+    def a_q(v):
+        y = straight_running(params, v, model=model)[0]
+        f = lambda yy: model.rhs(0.0, yy, params, v, _FLAT)  # noqa: E731
+        return jax.jvp(f, (y,), (qr,))[1], jax.jvp(f, (y,), (qi,))[1]
+
+    (ar, ai), (dar, dai) = jax.jvp(a_q, (V,), (jnp.ones_like(V),))
+    cr, ci = c.real, c.imag
+    G = jnp.concatenate([ar + omega * qi, ai - omega * qr,
+                         jnp.stack([cr @ qr + ci @ qi - 1.0, cr @ qi - ci @ qr])])
+    eye = jnp.eye(n)
+    J = jnp.block([
+        [dar[:, None], qi[:, None], A, omega * eye],
+        [dai[:, None], -qr[:, None], -omega * eye, A],
+        [jnp.zeros((2, 2)), jnp.stack([cr, -ci]), jnp.stack([ci, cr])],
+    ])
     return x - jnp.linalg.solve(J, G)
 
 

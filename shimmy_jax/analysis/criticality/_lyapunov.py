@@ -42,10 +42,10 @@ from ...models._params import Parameters
 from ...models._runway import FlatRunway
 from .._arguments import _check_params
 from ._hopf import adjoint_vector, jacobian_at, refine_hopf
-from ._multilinear import second_derivative, third_derivative
+from ._multilinear import hopf_forms, second_derivative
 
 __all__ = ["DEGENERATE_RTOL", "HopfPoint", "criticality_label", "first_lyapunov", "hopf_point",
-           "lyapunov_gradients", "lyapunov_terms"]
+           "lyapunov_at_crossings", "lyapunov_gradients", "lyapunov_terms"]
 
 _FLAT = FlatRunway()
 DEGENERATE_RTOL = 1e-6
@@ -64,9 +64,10 @@ def lyapunov_terms(f, y, A, omega, q, p):
     """
     n = y.shape[0]
     qb = jnp.conj(q)
-    h11 = jnp.linalg.solve(A.astype(jnp.complex128), second_derivative(f, y, q, qb))
-    h20 = jnp.linalg.solve(2j * omega * jnp.eye(n) - A, second_derivative(f, y, q, q))
-    t_c = jnp.vdot(p, third_derivative(f, y, q, q, qb))
+    b_qqb, b_qq, c_qqqb = hopf_forms(f, y, q)
+    h11 = jnp.linalg.solve(A, b_qqb)  # real
+    h20 = jnp.linalg.solve(2j * omega * jnp.eye(n) - A, b_qq)
+    t_c = jnp.vdot(p, c_qqqb)
     t_b1 = -2.0 * jnp.vdot(p, second_derivative(f, y, q, h11))
     t_b2 = jnp.vdot(p, second_derivative(f, y, qb, h20))
     l1 = (t_c + t_b1 + t_b2).real / (2.0 * omega)
@@ -124,7 +125,33 @@ def _hopf_jit(model, params, V0):
 
 @eqx.filter_jit
 def _gradient_jit(model, params, V0):
-    return jax.grad(lambda p: hopf_core(model, p, V0).lyapunov_1)(params)
+    # Forward mode: it compiles faster than reverse mode here (15 s against 22 s for Somieski).
+    return jax.jacfwd(lambda p: hopf_core(model, p, V0).lyapunov_1)(params)
+
+
+@eqx.filter_jit
+def _slots_jit(model, params, speeds):
+    h = jax.vmap(lambda v: hopf_core(model, params, v, refine=False))(speeds)
+    return h.lyapunov_1, h.scale, h.equilibrium_ok
+
+
+def lyapunov_at_crossings(model: GearModel, params: Parameters, speeds, is_hopf) -> list[tuple]:
+    """(lyapunov_1, criticality) at each crossing speed of one parameter set (plain values).
+
+    The speeds are already on the boundary (bisection to 1e-8 m/s), so they are not refined again; the
+    kernel sees a fixed number of slots (the caller's `max_crossings`). A crossing of a real
+    eigenvalue (`is_hopf` False) or one where the solve failed gets (None, None).
+    """
+    speeds = np.asarray(speeds, float)
+    if speeds.size == 0 or not np.any(is_hopf):
+        return [(None, None)] * speeds.size
+    safe = np.where(is_hopf, speeds, speeds[np.argmax(is_hopf)])
+    l1, scale, ok = (np.asarray(x) for x in _slots_jit(model, params, jnp.asarray(safe)))
+    out = []
+    for i in range(speeds.size):
+        good = bool(is_hopf[i]) and bool(ok[i]) and np.isfinite(l1[i])
+        out.append((float(l1[i]), criticality_label(float(l1[i]), float(scale[i]))) if good else (None, None))
+    return out
 
 
 @dataclasses.dataclass(frozen=True)

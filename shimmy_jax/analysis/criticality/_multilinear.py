@@ -18,7 +18,7 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-__all__ = ["second_derivative", "third_derivative"]
+__all__ = ["hopf_forms", "second_derivative", "third_derivative"]
 
 
 def _b_real(f, x, u, v):
@@ -30,10 +30,11 @@ def _c_real(f, x, u, v, w):
 
 
 def _complex_form(form, f, x, vectors):
-    """The multilinear `form` at complex `vectors`, summed over their real and imaginary parts."""
-    vectors = [jnp.asarray(v, jnp.complex128) for v in vectors]
+    """The multilinear `form` at complex `vectors`, summed over their real and imaginary parts (a real
+    argument contributes its real part only)."""
     total = jnp.zeros(x.shape, jnp.complex128)
-    for parts in itertools.product((0, 1), repeat=len(vectors)):
+    choices = [(0, 1) if jnp.iscomplexobj(v) else (0,) for v in vectors]
+    for parts in itertools.product(*choices):
         args = [v.imag if k else v.real for v, k in zip(vectors, parts)]
         total = total + (1j ** sum(parts)) * form(f, x, *args)
     return total
@@ -47,3 +48,16 @@ def second_derivative(f, x, u, v):
 def third_derivative(f, x, u, v, w):
     """C(u, v, w) of f at x (complex arguments allowed; the result is complex)."""
     return _complex_form(_c_real, f, x, (u, v, w))
+
+
+def hopf_forms(f, x, q):
+    """(B(q, conj q), B(q, q), C(q, q, conj q)) with q = a + i b, by symmetry in 9 real forms, not 16:
+
+    B(q, conj q) = B(a, a) + B(b, b) (real), B(q, q) = B(a, a) - B(b, b) + 2 i B(a, b),
+    C(q, q, conj q) = C(a, a, a) + C(a, b, b) + i (C(a, a, b) + C(b, b, b)).
+    """
+    a, b = q.real, q.imag
+    baa, bbb, bab = _b_real(f, x, a, a), _b_real(f, x, b, b), _b_real(f, x, a, b)
+    c = (_c_real(f, x, a, a, a) + _c_real(f, x, a, b, b)
+         + 1j * (_c_real(f, x, a, a, b) + _c_real(f, x, b, b, b)))
+    return baa + bbb, baa - bbb + 2j * bab, c
