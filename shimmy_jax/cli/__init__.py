@@ -14,6 +14,7 @@ import warnings
 
 from .. import _interrupts
 from .._errors import ShimmyError, Terminated
+from . import _bifurcation as _cli_bifurcation
 from . import _cycles as _cli_cycles
 from . import _optimise as _cli_optimise
 from . import _reproduce as _cli_reproduce
@@ -124,6 +125,7 @@ COMMANDS = [
     _cli_sweep.register,
     _cli_stability.register,
     _cli_cycles.register,
+    _cli_bifurcation.register,
     _cli_reproduce.register,
     _cli_optimise.register,
     _cli_rollout.register,

@@ -1,0 +1,47 @@
+"""The two-parameter bifurcation plane: Hopf curves by criticality and their codimension-two points."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._base import plt
+
+__all__ = ["plot_bifurcation_plane"]
+
+_MARKERS = {"bautin": ("o", "Bautin (l1 = 0)"), "double_hopf": ("s", "double Hopf"), "fold": ("^", "fold of the curve")}
+
+
+def plot_bifurcation_plane(diagram, *, title="Hopf curves", y_label=None):
+    """Hopf curves in (speed, y): solid where supercritical (l1 < 0), dashed where subcritical.
+
+    Args:
+        diagram: a `BifurcationDiagram` (its `hopf_curves`, `points`, `parameter`).
+        title: figure title.
+        y_label: the second axis' label (default: the parameter key).
+
+    Returns:
+        The matplotlib figure.
+    """
+    fig, ax = plt.subplots(figsize=(8.5, 5.2), constrained_layout=True)
+    for i, c in enumerate(diagram.hopf_curves):
+        v, y = np.asarray(c["speed_mps"]), np.asarray(c["y"])
+        l1 = np.array([np.nan if x is None else x for x in c["lyapunov_1"]], float)
+        color = f"C{i % 10}"
+        for j in range(len(v) - 1):
+            sub = l1[j] > 0 or l1[j + 1] > 0
+            ax.plot(v[j:j + 2], y[j:j + 2], color=color, lw=1.8, ls="--" if sub else "-")
+        ax.plot([], [], color=color, lw=1.8, label=f"Hopf curve {i + 1} (solid: supercritical, dashed: subcritical)")
+    for kind, (marker, label) in _MARKERS.items():
+        pts = [p for p in diagram.points if p["type"] == kind]
+        if pts:
+            ax.plot([p["speed_mps"] for p in pts], [p["y"] for p in pts], marker, color="k", ms=7, ls="none",
+                    label=label)
+    for cc in getattr(diagram, "fold_cycle_curves", []):
+        ax.plot(cc["speed_mps"], cc["y"], color="0.4", lw=1.2, ls=":", label="fold of cycles")
+    ax.set_xlabel("speed V [m/s]")
+    ax.set_ylabel(y_label or diagram.parameter)
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(fontsize=8, loc="best")
+    return fig
