@@ -45,3 +45,30 @@ def plot_bifurcation_plane(diagram, *, title="Hopf curves", y_label=None):
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="best")
     return fig
+
+
+def plot_lyapunov_scan(values, speeds, l1, *, x_label, title="First Lyapunov coefficient"):
+    """l1 at the Hopf point against a parameter, the sign change (Bautin) marked by the zero line.
+
+    Args:
+        values: the parameter values (x axis).
+        speeds: the Hopf speed at each value, m/s (right axis).
+        l1: the first Lyapunov coefficient at each value.
+        x_label: the x axis' label; title: the figure title.
+
+    Returns:
+        The matplotlib figure.
+    """
+    fig, ax = plt.subplots(figsize=(8, 4.6), constrained_layout=True)
+    ax.plot(values, l1, "o-", color="C0", label="l1 (< 0 supercritical, > 0 subcritical)")
+    ax.axhline(0.0, color="k", lw=0.8)
+    ax.set_xlabel(x_label)
+    ax.set_ylabel("l1 [state units]")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    right = ax.twinx()
+    right.plot(values, speeds, "s--", color="C1", ms=4, label="Hopf speed")
+    right.set_ylabel("Hopf speed [m/s]")
+    lines = ax.get_legend_handles_labels()[0] + right.get_legend_handles_labels()[0]
+    ax.legend(lines, [h.get_label() for h in lines], fontsize=8, loc="best")
+    return fig

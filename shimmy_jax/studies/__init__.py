@@ -19,6 +19,7 @@ _ORDER = (
     "damper_tuning",
     "classical_models",
     "freeplay",
+    "criticality",
     "rollout",
     "risk",
 )
