@@ -186,16 +186,20 @@ class CriticalSpeeds(JsonResult):
                 for key in self.params.keys()}
 
     def _lyapunov(self, index) -> list[tuple]:
-        """(lyapunov_1, criticality) of each valid crossing of one set (`criticality._lyapunov`)."""
-        flat, _ = _flatten_batch(self.params)
-        k = self.valid.shape[-1]
+        """(lyapunov_1, criticality) of each valid crossing of one set, from one batched call for all sets
+        (`criticality._lyapunov`), made on the first report and kept."""
+        cache = self.__dict__.get("_lyapunov_cache")
+        if cache is None:
+            flat, _ = _flatten_batch(self.params)
+            k = self.valid.shape[-1]
+            valid = self.valid.reshape(-1, k)
+            speeds = np.where(valid, self.speeds.reshape(-1, k), self.grid[0])
+            l1, kinds = lyapunov_at_crossings(self.model, flat, speeds, valid & (self.frequency_hz.reshape(-1, k) > 0))
+            cache = (l1.reshape(self.valid.shape), kinds)
+            object.__setattr__(self, "_lyapunov_cache", cache)  # a cache, not a field: frozen all the same
         row = int(np.ravel_multi_index(index, self.batch_shape)) if index != () else 0
-        one = jax.tree_util.tree_map(lambda x: x[row], flat)
-        valid = self.valid[index]
-        speeds = np.where(valid, self.speeds[index], self.grid[0])
-        is_hopf = valid & (self.frequency_hz[index] > 0)
-        pairs = lyapunov_at_crossings(self.model, one, speeds, is_hopf)
-        return [pairs[i] for i in range(k) if valid[i]]
+        l1, kinds = cache[0][index], cache[1][row]
+        return [(None if np.isnan(l1[i]) else float(l1[i]), kinds[i]) for i in range(l1.size) if self.valid[index][i]]
 
     def report(self, index=()) -> StabilityReport:
         """The `StabilityReport` of one parameter set (`index` into the batch shape)."""

@@ -129,29 +129,49 @@ def _gradient_jit(model, params, V0):
     return jax.jacfwd(lambda p: hopf_core(model, p, V0).lyapunov_1)(params)
 
 
+SET_BUCKETS = (16,)
+"""Parameter sets per call of the crossings' l1 kernel (`_jit.in_buckets`): one size, one compilation per
+model and `max_crossings`."""
+
+
 @eqx.filter_jit
-def _slots_jit(model, params, speeds):
-    h = jax.vmap(lambda v: hopf_core(model, params, v, refine=False))(speeds)
-    return h.lyapunov_1, h.scale, h.equilibrium_ok
+def _sets_jit(model, params, speeds):
+    def one(p, vs):
+        h = jax.vmap(lambda v: hopf_core(model, p, v, refine=False))(vs)
+        return h.lyapunov_1, h.scale, h.equilibrium_ok
+
+    return jax.vmap(one)(params, speeds)
 
 
-def lyapunov_at_crossings(model: GearModel, params: Parameters, speeds, is_hopf) -> list[tuple]:
-    """(lyapunov_1, criticality) at each crossing speed of one parameter set (plain values).
+def lyapunov_at_crossings(model: GearModel, params: Parameters, speeds, is_hopf) -> tuple[np.ndarray, list]:
+    """l1 and the criticality at the crossing speeds of a flat batch of parameter sets.
 
-    The speeds are already on the boundary (bisection to 1e-8 m/s), so they are not refined again; the
-    kernel sees a fixed number of slots (the caller's `max_crossings`). A crossing of a real
-    eigenvalue (`is_hopf` False) or one where the solve failed gets (None, None).
+    The speeds are already on the boundary (bisection to 1e-8 m/s), so they are not refined again.
+
+    Args:
+        model: the gear model.
+        params: a flat batch of parameter sets, leading axis b.
+        speeds: crossing speeds, m/s, shape (b, k) (any positive value in unused slots).
+        is_hopf: which slots hold a crossing of a complex pair, shape (b, k).
+
+    Returns:
+        (l1, kinds): l1 of shape (b, k), NaN where there is none (a real eigenvalue's crossing, an
+        unused slot, a failed solve), and per set a list of k criticality labels (None there).
     """
-    speeds = np.asarray(speeds, float)
-    if speeds.size == 0 or not np.any(is_hopf):
-        return [(None, None)] * speeds.size
-    safe = np.where(is_hopf, speeds, speeds[np.argmax(is_hopf)])
-    l1, scale, ok = (np.asarray(x) for x in _slots_jit(model, params, jnp.asarray(safe)))
-    out = []
-    for i in range(speeds.size):
-        good = bool(is_hopf[i]) and bool(ok[i]) and np.isfinite(l1[i])
-        out.append((float(l1[i]), criticality_label(float(l1[i]), float(scale[i]))) if good else (None, None))
-    return out
+    from ..._jit import in_buckets
+
+    speeds, is_hopf = np.asarray(speeds, float), np.asarray(is_hopf, bool)
+    b, k = speeds.shape
+    if not is_hopf.any():
+        return np.full((b, k), np.nan), [[None] * k for _ in range(b)]
+    safe = np.where(is_hopf, speeds, speeds[is_hopf][0])
+    l1, scale, ok = in_buckets(lambda piece: _sets_jit(model, piece[0], jnp.asarray(piece[1])), (params, safe),
+                               SET_BUCKETS)
+    good = is_hopf & ok & np.isfinite(l1)
+    l1 = np.where(good, l1, np.nan)
+    kinds = [[criticality_label(float(l1[i, j]), float(scale[i, j])) if good[i, j] else None for j in range(k)]
+             for i in range(b)]
+    return l1, kinds
 
 
 @dataclasses.dataclass(frozen=True)
