@@ -42,7 +42,7 @@ def point_info(model, params, key, u):
     n = model.n_states
     V, y, omega, _ = unpack(u, n)
     p = with_value(params, key, y)
-    h = hopf_core(model, p, V, refine=False)
+    h = hopf_core(model, p, V, refine=False, transversality=False)
     w = jnp.linalg.eigvals(jacobian_at(model, p, V)[0])
     drop = jnp.zeros(w.shape, bool).at[jnp.argmin(jnp.abs(w - 1j * omega))].set(True)
     drop = drop.at[jnp.argmin(jnp.abs(w + 1j * omega))].set(True)

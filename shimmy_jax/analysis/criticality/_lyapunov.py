@@ -86,13 +86,19 @@ class _Hopf(NamedTuple):
     residual: jax.Array
 
 
-def hopf_core(model: GearModel, params: Parameters, V0, refine: bool = True) -> _Hopf:
-    """The Hopf point nearest V0 (m/s) and its first Lyapunov coefficient. Jittable, differentiable."""
+def hopf_core(model: GearModel, params: Parameters, V0, refine: bool = True, transversality: bool = True) -> _Hopf:
+    """The Hopf point nearest V0 (m/s) and its first Lyapunov coefficient. Jittable, differentiable.
+
+    `transversality=False` leaves d Re(lambda)/dV out (NaN): less to compile where it is not read.
+    """
     h = refine_hopf(model, params, V0, refine=refine)
     p = adjoint_vector(h.A, h.omega, h.q)
     l1, scale = lyapunov_terms(lambda y: model.rhs(0.0, y, params, h.speed, _FLAT), h.y_eq, h.A, h.omega, h.q, p)
-    dA = jax.jvp(lambda v: jacobian_at(model, params, v)[0], (h.speed,), (jnp.ones_like(h.speed),))[1]
-    mu_v = jnp.vdot(p, dA @ h.q).real
+    if transversality:
+        dA = jax.jvp(lambda v: jacobian_at(model, params, v)[0], (h.speed,), (jnp.ones_like(h.speed),))[1]
+        mu_v = jnp.vdot(p, dA @ h.q).real
+    else:
+        mu_v = jnp.asarray(jnp.nan)
     qa = jnp.abs(h.q[model.index(model.angle)])
     return _Hopf(h.speed, h.omega, l1, scale, mu_v, 2.0 * qa, h.equilibrium_ok, h.residual)
 
@@ -137,7 +143,7 @@ model and `max_crossings`."""
 @eqx.filter_jit
 def _sets_jit(model, params, speeds):
     def one(p, vs):
-        h = jax.vmap(lambda v: hopf_core(model, p, v, refine=False))(vs)
+        h = jax.vmap(lambda v: hopf_core(model, p, v, refine=False, transversality=False))(vs)
         return h.lyapunov_1, h.scale, h.equilibrium_ok
 
     return jax.vmap(one)(params, speeds)
