@@ -123,9 +123,11 @@ def _np_l1(p, V, h=2e-3):
     return V, omega, total.real / (2 * omega)
 
 
-@pytest.mark.parametrize("extra, v_guess", [({}, 10.25), ({}, 58.3),
-                                            ({"M_friction": 0.5, "friction_smoothing": 1.0}, 10.7)])
-def test_nlg5_l1_matches_a_numpy_finite_difference_evaluation(extra, v_guess):
+# Measured: 1.5e-8 and 1.7e-8 for the standard case; 1.7e-5 with friction, whose tanh(dpsi / 1 rad/s)
+# makes the finite differences' O(h^2) error (h = 2e-3 along q) larger.
+@pytest.mark.parametrize("extra, v_guess, rel", [({}, 10.25, 1e-6), ({}, 58.3, 1e-6),
+                                                 ({"M_friction": 0.5, "friction_smoothing": 1.0}, 10.7, 1e-4)])
+def test_nlg5_l1_matches_a_numpy_finite_difference_evaluation(extra, v_guess, rel):
     ref = dict(STANDARD, **extra)
     V_ref, omega_ref, l1_ref = _np_l1(ref, v_guess)
     params = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0, **extra).with_load_rule()
@@ -133,7 +135,7 @@ def test_nlg5_l1_matches_a_numpy_finite_difference_evaluation(extra, v_guess):
     assert point.status == "ok"
     assert point.speed_mps == pytest.approx(V_ref, rel=1e-7)
     assert 2 * math.pi * point.frequency_hz == pytest.approx(omega_ref, rel=1e-7)
-    assert point.lyapunov_1 == pytest.approx(l1_ref, rel=2e-4)
+    assert point.lyapunov_1 == pytest.approx(l1_ref, rel=rel)
 
 
 def test_every_model_has_a_classified_hopf_point():
@@ -178,7 +180,7 @@ def test_somieski_l1_gradient_matches_finite_differences():
     V = hopf_point(params, 49.8, model=model).speed_mps
     grads = lyapunov_gradients(params, V, model=model)
     for key in ("c", "k", "kappa", "e", "sigma", "F_z"):
-        assert grads[key] == pytest.approx(_fd_gradient(params, V, key, model), rel=1e-5), key
+        assert grads[key] == pytest.approx(_fd_gradient(params, V, key, model), rel=1e-7), key  # measured: < 5e-10
 
 
 @pytest.mark.slow
