@@ -68,7 +68,7 @@ def test_bifurcation_refuses_bad_input():
         bifurcation_diagram(None, "Fz", 1.0, 2.0, model=sj.Somieski())
     with pytest.raises(sj.ArgumentError, match="y_max"):
         bifurcation_diagram(None, "F_z", 3000.0, 2000.0, model=sj.Somieski())
-    with pytest.raises(sj.ParameterError, match="F_z"):
+    with pytest.raises(sj.ArgumentError, match=r"y_min = -5.0 .*the range of F_z"):
         bifurcation_diagram(None, "F_z", -5.0, 2000.0, model=sj.Somieski())
 
 
@@ -90,6 +90,8 @@ def test_cli_bifurcation_json_out_and_refusals(tmp_path, capsys):
     assert "--folds" in capsys.readouterr().err
     assert main(argv[:4] + ["Fz"] + argv[5:]) != 0
     assert "Fz" in capsys.readouterr().err
+    assert main(argv[:6] + ["-5"] + argv[7:]) != 0
+    assert "--y-min = -5.0" in capsys.readouterr().err
 
 
 @pytest.mark.slow

@@ -16,7 +16,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
-from ..._errors import ArgumentError
+from ..._errors import ArgumentError, ParameterError
 from ..._json import plain
 from ...models import GearModel
 from ...models._convention import default_model
@@ -186,8 +186,13 @@ def bifurcation_diagram(
     if params.batch_shape:
         raise ArgumentError("params", f"batch of shape {params.batch_shape}", "one parameter set")
     model.Params.check_key(key)
-    lo_y, hi_y = params.replace(**{key: y_min}), params.replace(**{key: y_max})  # range checks by key
-    y_min, y_max = float(getattr(lo_y, key)), float(getattr(hi_y, key))
+    bounds = []
+    for name, value in (("y_min", y_min), ("y_max", y_max)):
+        try:
+            bounds.append(float(getattr(params.replace(**{key: value}), key)))  # the key's own range check
+        except ParameterError as exc:
+            raise ArgumentError(name, value, f"{exc.accepted}, the range of {key}", exc.reason) from None
+    y_min, y_max = bounds
     if not y_min < y_max:
         raise ArgumentError("y_max", y_max, f"a value > y_min = {y_min:.6g}")
     v_min, v_max = check_speed_range(v_min, v_max)
