@@ -31,6 +31,7 @@ from ._arguments import _check_params, _flatten_batch, check_speed_range
 from ._linearise import _linearise_checked, mode_labels, modes, spectral_abscissa
 from ._sensitivity import _check_on_axis, _sensitivity_sets
 from ._stability_report import StabilityReport, _unstable_intervals
+from .criticality._lyapunov import lyapunov_at_crossings
 
 __all__ = ["CriticalSpeeds", "critical_speeds"]
 
@@ -184,6 +185,22 @@ class CriticalSpeeds(JsonResult):
         return {key: np.where(valid, np.asarray(getattr(out, key)), np.nan).reshape(shape + (k,))
                 for key in self.params.keys()}
 
+    def _lyapunov(self, index) -> list[tuple]:
+        """(lyapunov_1, criticality) of each valid crossing of one set, from one batched call for all sets
+        (`criticality._lyapunov`), made on the first report and kept."""
+        cache = self.__dict__.get("_lyapunov_cache")
+        if cache is None:
+            flat, _ = _flatten_batch(self.params)
+            k = self.valid.shape[-1]
+            valid = self.valid.reshape(-1, k)
+            speeds = np.where(valid, self.speeds.reshape(-1, k), self.grid[0])
+            l1, kinds = lyapunov_at_crossings(self.model, flat, speeds, valid & (self.frequency_hz.reshape(-1, k) > 0))
+            cache = (l1.reshape(self.valid.shape), kinds)
+            object.__setattr__(self, "_lyapunov_cache", cache)  # a cache, not a field: frozen all the same
+        row = int(np.ravel_multi_index(index, self.batch_shape)) if index != () else 0
+        l1, kinds = cache[0][index], cache[1][row]
+        return [(None if np.isnan(l1[i]) else float(l1[i]), kinds[i]) for i in range(l1.size) if self.valid[index][i]]
+
     def report(self, index=()) -> StabilityReport:
         """The `StabilityReport` of one parameter set (`index` into the batch shape)."""
         index = tuple(np.atleast_1d(index)) if index != () else ()
@@ -194,8 +211,9 @@ class CriticalSpeeds(JsonResult):
         mode = self.mode[index][valid]
         crossings = [
             {"speed_mps": v, "mode": self.mode_names[int(m)],
-             "direction": "unstable" if d > 0 else "stable", "frequency_hz": float(f)}
-            for v, d, f, m in zip(speeds, dirs, freqs, mode)
+             "direction": "unstable" if d > 0 else "stable", "frequency_hz": float(f),
+             "lyapunov_1": l1, "criticality": kind}
+            for v, d, f, m, (l1, kind) in zip(speeds, dirs, freqs, mode, self._lyapunov(index))
         ]
         absc = self.grid_abscissa[index]
         v_min, v_max = float(self.grid[0]), float(self.grid[-1])
