@@ -4,14 +4,11 @@ from __future__ import annotations
 
 from .._errors import ArgumentError
 from ._common import (
+    Output,
     add_model_options,
     add_out_options,
-    atomic_path,
-    dumps_json,
     load_model_and_params,
-    prepare_out,
     translate_errors,
-    write_json,
 )
 
 __all__ = ["register"]
@@ -22,7 +19,6 @@ _FLAGS = {"key": "--y", "y_min": "--y-min", "y_max": "--y-max", "v_min": "--v-mi
 
 def _cmd_bifurcation(args) -> int:
     from ..analysis.criticality._diagram import bifurcation_diagram
-    from ..plot._base import save_figure
     from ..plot._criticality import plot_bifurcation_plane
 
     model, params = load_model_and_params(args)
@@ -30,18 +26,17 @@ def _cmd_bifurcation(args) -> int:
         raise ArgumentError("--folds", True, "not given: the fold-of-cycles curves are not computed by this "
                             "release (the Hopf curves and their points are)")
     files = ["bifurcation_plane.png", "bifurcation.json"]
-    out = prepare_out(args.out, files, args.force, command=args.command) if args.out is not None else None
+    out = Output.open(args, files, command=args.command, optional=True)
     with translate_errors(_FLAGS):
         diagram = bifurcation_diagram(params, args.y, args.y_min, args.y_max, args.v_min, args.v_max, model=model,
                                       max_points=args.max_points)
     result = diagram.to_json_dict()
-    if out is not None:
-        fig = plot_bifurcation_plane(diagram, title=f"{model.name}: Hopf curves in (speed, {args.y})")
-        with atomic_path(out / "bifurcation_plane.png") as tmp:
-            save_figure(fig, tmp)
-        write_json(out / "bifurcation.json", result)
+    if out.dir is not None:
+        out.figure("bifurcation_plane.png",
+                   plot_bifurcation_plane(diagram, title=f"{model.name}: Hopf curves in (speed, {args.y})"))
+        out.data("bifurcation.json", result)
     if args.json:
-        print(dumps_json(result))
+        out.emit(result)
         return 0
     if not diagram.hopf_curves:
         print(f"no Hopf point of straight running in {args.v_min:g}-{args.v_max:g} m/s x "
@@ -56,8 +51,8 @@ def _cmd_bifurcation(args) -> int:
         freq = ", ".join(f"{f:.6g}" for f in p["frequency_hz"])
         print(f"{p['type']}: {p['speed_mps']:.10g} m/s, {args.y} = {p['y']:.10g}, {freq} Hz"
               + ("" if p["converged"] else " (refinement did not converge)"))
-    if out is not None:
-        print(f"wrote {out}/")
+    if out.dir is not None:
+        print(f"wrote {out.dir}/")
     return 0
 
 
