@@ -31,6 +31,7 @@ from jaxtyping import Array, Float, PRNGKeyArray
 
 from .._checks import check_arg
 from .._errors import ArgumentError
+from ._runway_window import CellWindow, cell_window, quintic
 
 __all__ = [
     "Runway",
@@ -408,13 +409,14 @@ class TabulatedRunway(Runway):
         u = jnp.asarray(x, jnp.float64) / self.dx
         j = jnp.clip(jnp.floor(u), 0, self.cells.shape[-2] - 1).astype(jnp.int32)
         u = u - j
-        a = self.cells[self.row, j]  # (..., 6)
-        q = a[..., 5]
-        dq = 5 * a[..., 5]
-        for i in (4, 3, 2, 1):  # Horner for q and its derivative in u
-            q = q * u + a[..., i]
-            dq = dq * u + i * a[..., i]
-        return q * u + a[..., 0], dq / self.dx
+        return quintic(self.cells[self.row, j], u, self.dx)
+
+    def window(self, x0, x1, size: int = 2) -> tuple[CellWindow, Array]:
+        """The `size` cells that evaluations between x0 and x1 (m) reach, and whether they all fit.
+
+        One gather of `size` cells instead of one per evaluation (`_runway_window.cell_window`).
+        """
+        return cell_window(self.cells, self.dx, self.row, x0, x1, size)
 
 
 def read_pairs(path, name: str, columns: str, units: str) -> np.ndarray:
