@@ -238,7 +238,7 @@ def _advance(c: Carry, running, keep, accepted, status, t0, tn, tprev, tnext, y1
 
 
 def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq, angle: int, rtol, atol, max_steps,
-            max_iters) -> Carry:
+            max_iters, window=None) -> Carry:
     """Runs at most `max_iters` loop iterations (one Dopri5 step in every running lane each).
 
     Args:
@@ -251,30 +251,56 @@ def segment(field, out_of_bounds, carry: Carry, t1, t1_floor, ts, n_samples, eq,
         angle: row of the angle in the state.
         rtol, atol: tolerances; max_steps: step limit per lane (accepted and rejected).
         max_iters: iterations in this segment (a traced integer: changing it compiles nothing).
+        window: None, or (t0, t1) -> (near, fits): for each lane's next step t0..t1, a cheaper field
+            `near` that equals `field` for the lanes where `fits` (e.g. a rough runway's few cells that
+            the step reaches, read once per step: `TabulatedRunway.window`, `_lanes.lane_window`).
+            An iteration steps with `near` when every running lane fits, else with `field` for the
+            whole block, so that each lane's results are the same either way.
     """
 
     def cond(state):
         c, it = state
         return (it < max_iters) & jnp.any(busy(c, ts, n_samples))
 
-    def body(state):
-        c, it = state
-        c = _take_sample(c, ts, n_samples, eq)
-        # A lane steps on once its last step's samples are all taken.
-        running = (c.status == STATUS_RUNNING) & ~pending(c, ts, n_samples)
-        t0, tn, y0 = c.tprev, c.tnext, c.y
-        ks, y1, f1 = _stages(field, t0, tn, y0, c.f)
-        err = _error_norm(y0, y1, ks, rtol, atol)
-        keep, tprev, tnext = _next_step(err, t0, tn, t1, t1_floor)
-        accepted = running & keep
-        coeffs = _dense_coeffs(ks, y0, y1, angle)
+    def body_on(field_of):
+        def body(state):
+            c, it = state
+            c = _take_sample(c, ts, n_samples, eq)
+            # A lane steps on once its last step's samples are all taken.
+            running = (c.status == STATUS_RUNNING) & ~pending(c, ts, n_samples)
+            t0, tn, y0 = c.tprev, c.tnext, c.y
+            ks, y1, f1 = _stages(field_of(c), t0, tn, y0, c.f)
+            err = _error_norm(y0, y1, ks, rtol, atol)
+            keep, tprev, tnext = _next_step(err, t0, tn, t1, t1_floor)
+            accepted = running & keep
+            coeffs = _dense_coeffs(ks, y0, y1, angle)
 
-        status = _status(c.status, running, accepted, out_of_bounds(y1), tprev, c.steps, t1, max_steps)
-        c = _advance(c, running, keep, accepted, status, t0, tn, tprev, tnext, y1, f1, coeffs)
-        return c, it + 1
+            status = _status(c.status, running, accepted, out_of_bounds(y1), tprev, c.steps, t1, max_steps)
+            c = _advance(c, running, keep, accepted, status, t0, tn, tprev, tnext, y1, f1, coeffs)
+            return c, it + 1
 
-    carry, _ = jax.lax.while_loop(cond, body, (carry, jnp.zeros((), jnp.int32)))
-    return carry
+        return body
+
+    state = (carry, jnp.zeros((), jnp.int32))
+    if window is None:
+        return jax.lax.while_loop(cond, body_on(lambda c: field), state)[0]
+
+    def near_ok(state):  # every lane that may step this iteration stays in its window
+        c = state[0]
+        return jnp.all(window(c.tprev, c.tnext)[1] | (c.status != STATUS_RUNNING))
+
+    # Runs of iterations on the windows' field while every lane fits, and on `field` while one does not:
+    # two loops, each body the same program but for its field, so that each lane's bits are the same
+    # as with `field` alone (a branch inside one body changes how XLA:CPU fuses, and contracts to fused
+    # multiply-adds, the stages' arithmetic).
+    near = body_on(lambda c: window(c.tprev, c.tnext)[0])
+    far = body_on(lambda c: field)
+
+    def phases(state):
+        state = jax.lax.while_loop(lambda s: cond(s) & near_ok(s), near, state)
+        return jax.lax.while_loop(lambda s: cond(s) & ~near_ok(s), far, state)
+
+    return jax.lax.while_loop(cond, phases, state)[0]
 
 
 def finish(c: Carry, n_samples) -> dict:

@@ -69,6 +69,32 @@ def lane_runway(mode, runway, r_index, seed):
     return runway, None, _identity
 
 
+WINDOW_CELLS = 2
+"""Cells of a tabulated runway a fused block reads per step (`lane_window`): a lane's step is far
+shorter than a cell, so most steps reach one cell or two (docs/performance.md)."""
+
+
+def lane_window(model, mode, runway, r_index, params, params_axis, V, size: int | None = None):
+    """The fused loop's `window` for lanes that read a tabulated runway (None for the other modes).
+
+    For the step t0..tn of each lane: the `size` cells (default `WINDOW_CELLS`; 0: no window, every
+    stage reads the table) of its realisation that the step reaches (the models read the runway at
+    x = V t, `models._runway`) and the lanes' field on those cells.
+    """
+    size = WINDOW_CELLS if size is None else size
+    if mode != "tabulated" or size < 1:
+        return None
+    near_vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, w)),
+                       in_axes=(0, 1, params_axis, 0, 0), out_axes=1)
+    cells = jax.vmap(lambda r, x0, x1: runway.select(r).window(x0, x1, size))
+
+    def window(t0, tn):
+        win, fits = cells(r_index, V * t0, V * tn)
+        return (lambda t, y: near_vf(t, y, params, V, win)), fits
+
+    return window
+
+
 class FusedPlan:
     """The compiled segment program for one sweep shape, and how to call it.
 
@@ -105,7 +131,9 @@ class FusedPlan:
         fresh = _fused.init(field, oob, y0.T, t1)
         fresh = fresh._replace(status=jnp.where(active, fresh.status, _IDLE))
         carry = jax.tree_util.tree_map(lambda old, new: jnp.where(reset[0], new, old), carry, fresh)
-        carry = _fused.segment(field, oob, carry, t1, t1f, ts, n_samples, eq, i, rtol, atol, max_steps, max_iters)
+        window = lane_window(model, self.mode, runway, r_index, params, self.params_axis, V)
+        carry = _fused.segment(field, oob, carry, t1, t1f, ts, n_samples, eq, i, rtol, atol, max_steps, max_iters,
+                               window)
         return carry, _fused.finish(carry, n_samples), (~jnp.any(_fused.busy(carry, ts, n_samples)))[None]
 
     def _specs(self, carry_shapes, runway, params):

@@ -163,7 +163,7 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
 
     def compiled_for(carry, params, inputs, extra):
         key = ("fused", type(model), structure(model), mode, type(rw), structure(rw), plan.params_axis, block,
-               structure((carry, params, inputs, extra)), tuple(d.id for d in devices))
+               structure((carry, params, inputs, extra)), tuple(d.id for d in devices), _lanes.WINDOW_CELLS)
         return cached(key, lambda: plan.compile(carry, params, inputs, extra)[0])
 
     # The window's samples padded to a power of two: one compiled program serves windows of similar length.
