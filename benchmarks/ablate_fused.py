@@ -93,13 +93,18 @@ def _patched(module, changes):
             setattr(module, k, v)
 
 
-def _solver(model, params, block, oob_none, runway=None):
-    """The jitted solve of one block: lanes (speed, runway row) -> (amplitudes, steps)."""
+def _solver(model, params, block, oob_none, runway=None, window_cells=0, wrap=None):
+    """The jitted solve of one block: lanes (speed, runway row, table) -> (amplitudes, steps).
+
+    A `TabulatedRunway` is an argument of the program (as in the sweep, not a constant); with
+    `window_cells` > 0 the lanes step on their windows of that many cells (`_lanes.lane_window`),
+    `wrap` (if given) replacing the window function, to price one of its constructs.
+    """
     import jax
     import jax.numpy as jnp
 
     import shimmy_jax as sj
-    from shimmy_jax.simulation import _fused
+    from shimmy_jax.simulation import _fused, _lanes
     from shimmy_jax.simulation._metrics import window_grid
 
     ts = jnp.asarray(window_grid(T_FINAL, WINDOW, DT_SAMPLE))
@@ -108,36 +113,41 @@ def _solver(model, params, block, oob_none, runway=None):
     # How each lane reads its runway, as the sweep's lanes do (`_lanes.lane_runway`): per-lane data, its
     # vmap axis, and the runway built from it inside the vmapped field.
     if runway is None:
-        lane_runway = lambda rows: (sj.FlatRunway(), None, lambda w: w)  # noqa: E731
+        lane_runway = lambda rows, table: (sj.FlatRunway(), None, lambda w: w)  # noqa: E731
     elif isinstance(runway, sj.RoughRunway):  # the harmonic sum, realised per lane
-        lane_runway = lambda rows: (jax.vmap(lambda r: runway.realise(jax.random.key(r)))(rows), 0,  # noqa: E731
-                                    lambda w: w)
+        lane_runway = lambda rows, table: (  # noqa: E731
+            jax.vmap(lambda r: runway.realise(jax.random.key(r)))(rows), 0, lambda w: w)
     else:  # one table of every realisation, shared; each lane reads its row
-        lane_runway = lambda rows: ((runway, rows), (None, 0), lambda w: w[0].select(w[1]))  # noqa: E731
+        lane_runway = lambda rows, table: ((table, rows), (None, 0), lambda w: w[0].select(w[1]))  # noqa: E731
     oob = (lambda y: jnp.zeros(y.shape[1], bool)) if oob_none else jax.vmap(model.out_of_bounds, in_axes=1)
     t1f = _fused.t1_floor(T_FINAL)
 
     @jax.jit
-    def solve(V, rows):
-        rw, rw_axis, build = lane_runway(rows)
+    def solve(V, rows, table):
+        rw, rw_axis, build = lane_runway(rows, table)
         vf = jax.vmap(lambda t, y, v, w: model.vector_field(t, y, (params, v, build(w))), in_axes=(0, 1, 0, rw_axis),
                       out_axes=1)
         y0 = jax.vmap(lambda v: model.initial_state(params, v, PSI0))(V)
         eq = jax.vmap(lambda v: model.equilibrium(params, v)[i])(V)
         field = lambda t, y: vf(t, y, V, rw)  # noqa: E731
         c = _fused.init(field, oob, y0.T, T_FINAL)
-        c = _fused.segment(field, oob, c, T_FINAL, t1f, ts, n, eq, i, RTOL, ATOL, 10**6, 2**30)
+        mode = "tabulated" if window_cells else "fixed"  # the sweep's window on a table (`_lanes.lane_window`)
+        window = _lanes.lane_window(model, mode, table, rows, params, None, V, window_cells)
+        window = window if wrap is None or window is None else wrap(window)
+        c = _fused.segment(field, oob, c, T_FINAL, t1f, ts, n, eq, i, RTOL, ATOL, 10**6, 2**30, window)
         out = _fused.finish(c, n)
         return out["amplitude"], out["num_steps"]
 
     return solve
 
 
-def _run_variant(changes, block, repeats, lanes=None, runway=None):
-    """(compile s, best run s, runs, amplitudes, total steps) of one variant over `lanes` (speeds, rows)."""
+def _prepare(changes, block, lanes=None, runway=None, window_cells=0, wrap=None):
+    """(compile s, run): `run()` solves every block of one variant over `lanes` (speeds, rows) once and
+    returns (seconds, amplitudes, total steps)."""
     import jax
 
     import shimmy_jax as sj
+    from shimmy_jax.models._runway import TabulatedRunway
     from shimmy_jax.simulation import _fused
 
     model = sj.NLG5()
@@ -146,22 +156,34 @@ def _run_variant(changes, block, repeats, lanes=None, runway=None):
     n_lanes = speeds.size
     n_blocks = -(-n_lanes // block)
     sel = np.minimum(np.arange(n_blocks * block), n_lanes - 1).reshape(n_blocks, block)
+    table = runway if isinstance(runway, TabulatedRunway) else None
     with _patched(_fused, changes):
-        solve = _solver(model, params, block, "OOB" in changes, runway)
+        solve = _solver(model, params, block, "OOB" in changes, runway, window_cells, wrap)
         t0 = time.perf_counter()
         compiled = solve.lower(jax.ShapeDtypeStruct((block,), np.float64),
-                               jax.ShapeDtypeStruct((block,), np.int32)).compile()
+                               jax.ShapeDtypeStruct((block,), np.int32), table).compile()
         compile_s = time.perf_counter() - t0
+
+    def run():
+        t0 = time.perf_counter()
+        res = [compiled(speeds[b], rows[b], table) for b in sel]
+        res = [(np.asarray(a), np.asarray(s)) for a, s in res]
+        seconds = time.perf_counter() - t0
+        amp = np.concatenate([a for a, _ in res])[:n_lanes]
+        return seconds, amp, int(np.concatenate([s for _, s in res])[:n_lanes].sum())
+
+    return compile_s, run
+
+
+def _run_variant(changes, block, repeats, lanes=None, runway=None):
+    """(compile s, best run s, runs, amplitudes, total steps) of one variant over `lanes` (speeds, rows)."""
+    compile_s, run = _prepare(changes, block, lanes, runway)
     runs, out = [], None
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        res = [compiled(speeds[b], rows[b]) for b in sel]
-        res = [(np.asarray(a), np.asarray(s)) for a, s in res]
-        runs.append(time.perf_counter() - t0)
-        out = res
-    amp = np.concatenate([a for a, _ in out])[:n_lanes]
-    steps = int(np.concatenate([s for _, s in out])[:n_lanes].sum())
-    return compile_s, min(runs), runs, amp, steps
+        seconds, amp, steps = run()
+        runs.append(seconds)
+        out = amp, steps
+    return compile_s, min(runs), runs, out[0], out[1]
 
 
 def _rough_variants():
@@ -203,19 +225,33 @@ def _rough_variants():
                 dq = dq * u + i * a[..., i]
             return q * u + a[..., 0], dq / self.dx
 
+    def fits_always(window):  # every step on the windows, no fallback: prices the two loops (wrong profile)
+        return lambda t0, tn: (window(t0, tn)[0], jnp.ones(t0.shape, bool))
+
     rough = sj.RoughRunway()
     keys = jax.vmap(lambda r: jax.random.key(r))(jnp.arange(ROUGH_R))
     table = rough.tabulate(keys, V_MAX * T_FINAL + 1.0)
     fields = (table.q, table.dq, table.d2q, table.dx, table.row, table.cells)
-    return {
-        "rough, one gather of the cell's six coefficients (as on main)": table,
-        "rough, six gathers of node values (Hermite basis)": HermiteNodes(*fields),
-        "rough, every evaluation in cell 0 (no gather; wrong profile)": FirstCell(*fields),
-        "rough, the harmonic sum (128 cosines per evaluation)": rough,
+    # name -> (runway, cells per window (0: none, every stage reads the table), window wrapper)
+    variants = {
+        "rough, the table read at every stage (one gather per stage)": (table, 0, None),
+        "rough, windows of 1 cell per step": (table, 1, None),
+        "rough, windows of 2 cells per step (the sweep's default)": (table, 2, None),
+        "rough, windows of 3 cells per step": (table, 3, None),
+        "rough, windows of 4 cells per step": (table, 4, None),
+        "rough, windows of 2 cells, never the fallback (wrong profile)": (table, 2, fits_always),
     }
+    if ALL_ROUGH:
+        variants.update({
+            "rough, six gathers of node values (Hermite basis)": (HermiteNodes(*fields), 0, None),
+            "rough, every evaluation in cell 0 (no gather; wrong profile)": (FirstCell(*fields), 0, None),
+            "rough, the harmonic sum (128 cosines per evaluation)": (rough, 0, None),
+        })
+    return variants
 
 
 ROUGH_SPEEDS, ROUGH_R = 64, 4
+ALL_ROUGH = False  # --all-rough: also the older table layouts and the harmonic sum (200 s a run)
 
 
 def main():
@@ -224,6 +260,7 @@ def main():
     ap.add_argument("--block", type=int, default=250, help="lanes per block for the construct ablation")
     ap.add_argument("--widths", default="64,128,250,512,1000", help="block widths for the width rows")
     ap.add_argument("--only-rough", action="store_true", help="only the rough-runway rows")
+    ap.add_argument("--all-rough", action="store_true", help="also the older table layouts and the harmonic sum")
     args = ap.parse_args()
     import jax
 
@@ -250,18 +287,31 @@ def main():
         print(f"{name:<52} {block:>5} {compile_s:7.2f}s {best:8.3f}s {best / base_run:6.3f}  {same:<9} {steps} "
               f"{' '.join(f'{r:.3f}' for r in runs)}", flush=True)
 
-    # Rough lanes: 64 speeds x 4 realisations in blocks of args.block, against the same lanes on a flat runway.
+    # Rough lanes: 64 speeds x 4 realisations in blocks of args.block, against the same lanes on a flat runway,
+    # every variant compiled first, then run in turns (the machine's drift spreads over all of them).
     speeds = np.repeat(np.linspace(V_MIN, V_MAX, ROUGH_SPEEDS), ROUGH_R)
     lanes = (speeds, np.tile(np.arange(ROUGH_R, dtype=np.int32), ROUGH_SPEEDS))
-    print(f"\nrough runway: {ROUGH_SPEEDS} speeds x {ROUGH_R} realisations, blocks of {args.block}; "
-          "ns per lane-step and its ratio to the same lanes on a flat runway")
-    _, flat_best, _, _, flat_steps = _run_variant({}, args.block, args.repeats, lanes)
-    flat_ns = flat_best / flat_steps * 1e9
-    print(f"{'flat, the same lanes':<62} {flat_best:8.3f}s {flat_ns:7.1f} ns  1.000  steps {flat_steps}")
-    for name, runway in _rough_variants().items():
-        _, best, runs, amp, steps = _run_variant({}, args.block, args.repeats, lanes, runway)
-        ns = best / steps * 1e9
-        print(f"{name:<62} {best:8.3f}s {ns:7.1f} ns {ns / flat_ns:6.3f}  steps {steps}", flush=True)
+    print(f"\nrough runway: {ROUGH_SPEEDS} speeds x {ROUGH_R} realisations, blocks of {args.block}, runs in turns, "
+          f"best of {args.repeats}; ns per lane-step and its ratio to the same lanes on a flat runway; bits against "
+          "the table read at every stage")
+    global ALL_ROUGH
+    ALL_ROUGH = args.all_rough
+    prepared = {"flat, the same lanes": _prepare({}, args.block, lanes)[1]}
+    for name, (runway, cells, wrap) in _rough_variants().items():
+        prepared[name] = _prepare({}, args.block, lanes, runway, cells, wrap)[1]
+    best, out = {}, {}
+    for _ in range(args.repeats):
+        for name, run in prepared.items():
+            seconds, amp, steps = run()
+            best[name] = min(best.get(name, np.inf), seconds)
+            out[name] = amp, steps
+    flat_ns = best["flat, the same lanes"] / out["flat, the same lanes"][1] * 1e9
+    ref = out["rough, the table read at every stage (one gather per stage)"][0]
+    for name in prepared:
+        (amp, steps), ns = out[name], best[name] / out[name][1] * 1e9
+        same = "" if name.startswith("flat") else "identical" if np.array_equal(amp, ref, equal_nan=True) else \
+            f"{np.nanmax(np.abs(amp / ref - 1)):.1e}"
+        print(f"{name:<64} {best[name]:8.3f}s {ns:7.1f} ns {ns / flat_ns:6.3f}  steps {steps:>8}  {same}", flush=True)
     print(f"\nload average at end {' '.join(f'{x:.2f}' for x in os.getloadavg())}")
 
 

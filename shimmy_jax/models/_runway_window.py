@@ -25,13 +25,17 @@ stage positions x = V (t0 + c h) against V t0 and V t1 (a few ULPs) with room to
 
 
 def quintic(a, u, dx):
-    """q and dq/dx of a cell's quintic a_0 + a_1 u + ... + a_5 u^5 (a: (..., 6)) at u, for spacing dx."""
-    q = a[..., 5]
-    dq = 5 * a[..., 5]
+    """q and dq/dx of a cell's quintic a_0 + a_1 u + ... + a_5 u^5 at u, for spacing dx.
+
+    `a`: the coefficients, an array (..., 6) or a sequence of six arrays shaped as u.
+    """
+    a = [a[..., i] for i in range(6)] if hasattr(a, "shape") else a
+    q = a[5]
+    dq = 5 * a[5]
     for i in (4, 3, 2, 1):  # Horner for q and its derivative in u
-        q = q * u + a[..., i]
-        dq = dq * u + i * a[..., i]
-    return q * u + a[..., 0], dq / dx
+        q = q * u + a[i]
+        dq = dq * u + i * a[i]
+    return q * u + a[0], dq / dx
 
 
 def _cell(x, dx, last):
@@ -44,13 +48,15 @@ class CellWindow(eqx.Module):
     """`size` consecutive cells of one realisation's table, the first of them `first`.
 
     Attributes:
-        cells: the cells' quintics, shape (size, 6) (as `TabulatedRunway.cells`).
+        cells: the cells' quintics, cells[i][c] the coefficient c of cell first + i (as
+            `TabulatedRunway.cells[row, first + i, c]`): one leaf per coefficient, so that lanes
+            batched under `vmap` read each as one row.
         first: index of the first cell in the table.
         dx: node spacing, m.
         last: index of the table's last cell (static).
     """
 
-    cells: Float[Array, "k 6"]
+    cells: tuple[tuple[Float[Array, ""], ...], ...]
     first: Array
     dx: Float[Array, ""]
     last: int = eqx.field(static=True)
@@ -58,12 +64,16 @@ class CellWindow(eqx.Module):
     def profile(self, x):
         """q and dq/dx at x (m) as `TabulatedRunway.profile`; NaN outside the window's cells."""
         j, u = _cell(x, self.dx, self.last)
-        k = (j - self.first)[..., None]
-        a = self.cells[0]
-        for i in range(1, self.cells.shape[0]):
-            a = jnp.where(k == i, self.cells[i], a)  # (..., 6)
+        k = j - self.first
+        size = len(self.cells)
+        a = []
+        for c in range(6):  # each coefficient picked by selects, one value per position
+            a_c = self.cells[0][c]
+            for i in range(1, size):
+                a_c = jnp.where(k == i, self.cells[i][c], a_c)
+            a.append(a_c)
         q, dq = quintic(a, u - j, self.dx)
-        inside = ((k >= 0) & (k < self.cells.shape[0]))[..., 0]
+        inside = (k >= 0) & (k < size)
         return jnp.where(inside, q, jnp.nan), jnp.where(inside, dq, jnp.nan)
 
     def __call__(self, x):
@@ -91,4 +101,5 @@ def cell_window(cells, dx, row, x0, x1, size: int):
     first = jnp.minimum(j_lo, n_cells - size)
     start = (jnp.asarray(row, jnp.int32), first, jnp.int32(0))
     part = jax.lax.dynamic_slice(cells, start, (1, size, cells.shape[-1]))[0]
+    part = tuple(tuple(part[i, c] for c in range(cells.shape[-1])) for i in range(size))
     return CellWindow(part, first, dx, n_cells - 1), j_hi < first + size

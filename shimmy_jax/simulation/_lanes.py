@@ -19,6 +19,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -84,12 +85,16 @@ def lane_window(model, mode, runway, r_index, params, params_axis, V, size: int 
     size = WINDOW_CELLS if size is None else size
     if mode != "tabulated" or size < 1:
         return None
-    near_vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, w)),
-                       in_axes=(0, 1, params_axis, 0, 0), out_axes=1)
     cells = jax.vmap(lambda r, x0, x1: runway.select(r).window(x0, x1, size))
 
     def window(t0, tn):
         win, fits = cells(r_index, V * t0, V * tn)
+        # The spacing shared, as the table's is (each coefficient of the cells is one row of lanes).
+        win = eqx.tree_at(lambda w: w.dx, win, runway.dx)
+        axes = eqx.tree_at(lambda w: w.dx, jax.tree_util.tree_map(lambda _: 0, win), None,
+                           is_leaf=lambda x: x is None)
+        near_vf = jax.vmap(lambda t, y, p, v, w: model.vector_field(t, y, (p, v, w)),
+                           in_axes=(0, 1, params_axis, 0, axes), out_axes=1)
         return (lambda t, y: near_vf(t, y, params, V, win)), fits
 
     return window
