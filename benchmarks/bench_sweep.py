@@ -199,16 +199,39 @@ def main():
     print()
     rough = sj.RoughRunway()
     rough_speeds = np.linspace(V_MIN, V_MAX, 64)
-    flat_small = run_sweep("fused", speeds=np.repeat(rough_speeds, 4), devices=one)  # the same lanes, flat
-    for strategy in ("fused", "lockstep", "vmap"):
+    from shimmy_jax.simulation import _lanes
+
+    # The fused rough lanes (windows of cells per step, the default), the same lanes reading the table at
+    # every stage (as before the windows) and the same lanes on a flat runway: compiled, then 3 runs each
+    # in turns, best of 3 (this machine's drift spreads over all three).
+    windows = _lanes.WINDOW_CELLS
+    cases = {"rough 64 x 4, fused, 1 device": windows, "rough, the table at every stage": 0, "flat": None}
+    best = {}
+    for turn in range(4):
+        for label, cells in cases.items():
+            _lanes.WINDOW_CELLS = windows if cells is None else cells
+            res = run_sweep("fused", speeds=np.repeat(rough_speeds, 4), devices=one) if cells is None else \
+                run_sweep("fused", speeds=rough_speeds, runway=rough, realisations=4, devices=one)
+            if turn == 0 and label.startswith("rough 64"):
+                print(describe(label, res), flush=True)  # with its compilation
+            elif turn > 0 and (label not in best or res.run_s < best[label].run_s):
+                best[label] = res
+    _lanes.WINDOW_CELLS = windows
+    same = all(np.array_equal(getattr(best["rough 64 x 4, fused, 1 device"], f),
+                              getattr(best["rough, the table at every stage"], f), equal_nan=True)
+               for f in ("amplitude_rad", "smooth_amplitude_rad", "num_steps", "status"))
+    print(describe("rough 64 x 4, fused, 1 device, best of 3", best["rough 64 x 4, fused, 1 device"]))
+    print(describe("rough, the table at every stage, best of 3", best["rough, the table at every stage"])
+          + f" | bit-identical to the windows: {same}")
+    print(describe("flat, the same 256 lanes, fused, best of 3", best["flat"]), flush=True)
+    flat_ns = lane_step_ns(best["flat"])
+    for label in ("rough 64 x 4, fused, 1 device", "rough, the table at every stage"):
+        ns = lane_step_ns(best[label])
+        print(f"target rough lane-step <= 1.5 x flat: {label}: {ns / flat_ns:.2f} x ({ns:.1f} against "
+              f"{flat_ns:.1f} ns per lane-step)", flush=True)
+    for strategy in ("lockstep", "vmap"):
         res = run_sweep(strategy, speeds=rough_speeds, runway=rough, realisations=4, devices=one)
         print(describe(f"rough 64 x 4, {strategy}, 1 device", res), flush=True)
-        if strategy == "fused":
-            res = run_sweep(strategy, speeds=rough_speeds, runway=rough, realisations=4, devices=one)  # warm
-            print(describe("rough 64 x 4, fused, 1 device, again", res), flush=True)
-            print(describe("flat, the same 256 lanes, fused, 1 device", flat_small), flush=True)
-            print(f"target rough lane-step <= 2 x flat: {lane_step_ns(res) / lane_step_ns(flat_small):.2f} x "
-                  f"({lane_step_ns(res):.1f} against {lane_step_ns(flat_small):.1f} ns per lane-step)", flush=True)
     print(f"\nload average at end: {open('/proc/loadavg').read().split()[:3]}")
 
 
