@@ -1,10 +1,10 @@
 """Runs at changing speed: landing rollouts and take-off runs (`rollout`).
 
-`rollout` checks its arguments eagerly (`_rollout_checks`), then solves the (profile, realisation,
-parameter set) lanes in chunks (`_rollout_chunks`), each one `jax.vmap` of a Diffrax Dopri5 solve with a
+`rollout` checks its arguments eagerly (`_checks`), then solves the (profile, realisation,
+parameter set) lanes in chunks (`_chunks`), each one `jax.vmap` of a Diffrax Dopri5 solve with a
 PID step-size controller (the solver of `simulate`; the run at changing speed and its runway adapter
-`AtDistance` are in `_rollout_core`), measures per lane the peak |psi| and the onset and decay of
-shimmy (`_rollout_measures`), and keeps only the histories asked for; finished chunks can be kept on
+`AtDistance` are in `_core`), measures per lane the peak |psi| and the onset and decay of
+shimmy (`_measures`), and keeps only the histories asked for; finished chunks can be kept on
 disk (the chunk store of `sweep`). The settings that name a call's chunks (`_run_settings`) are made
 here too.
 """

@@ -1,10 +1,10 @@
 """Running a sweep's chunks on the devices: lane tables, the runway they read, and the solves.
 
-A sweep's lanes (`_sweep_args.LaneLayout`) are laid out row-major over speed, realisation,
+A sweep's lanes (`_args.LaneLayout`) are laid out row-major over speed, realisation,
 disturbance and parameter set. A random runway is tabulated once for every realisation and
 replicated to the devices. The chunks still to do are then solved by the fused strategy
 (`shimmy_jax.simulation.sweep._lanes.run_fused`) or by one compiled lock-step or vmap chunk solve
-(`_chunk_solve`) reused for every chunk; each finished chunk is handed to a callback.
+(`_chunks`) reused for every chunk; each finished chunk is handed to a callback.
 """
 
 from __future__ import annotations
@@ -163,7 +163,7 @@ def _sweep_fused(model, mode, rw, n_p, flat_params, block, devices, speeds, i_v,
 
     def compiled_for(carry, params, inputs, extra):
         key = ("fused", type(model), structure(model), mode, type(rw), structure(rw), plan.params_axis, block,
-               structure((carry, params, inputs, extra)), tuple(d.id for d in devices))
+               structure((carry, params, inputs, extra)), tuple(d.id for d in devices), _lanes.WINDOW_CELLS)
         return cached(key, lambda: plan.compile(carry, params, inputs, extra)[0])
 
     # The window's samples padded to a power of two: one compiled program serves windows of similar length.

@@ -29,9 +29,9 @@ sharded over a one-dimensional mesh). Each finished chunk can be written to an
 output directory, so an interrupted sweep resumes where it stopped.
 
 `sweep` runs in phases, each in its own module: the arguments are checked and the lanes laid out in
-blocks and chunks (`_sweep_args`), the chunk store is opened and resumed (`_store`), the chunks still
-to do are solved (`_sweep_run`, with the lock-step and vmap solves in `_chunk_solve`), and the
-finished chunks are joined into a `SweepResult` (`_result`, here; the class is in `_sweep_result`).
+blocks and chunks (`_args`), the chunk store is opened and resumed (`_store`), the chunks still
+to do are solved (`_run`, with the lock-step and vmap solves in `_chunks`), and the
+finished chunks are joined into a `SweepResult` (`_result`, here; the class is in `sweep/_result`).
 """
 
 from __future__ import annotations
