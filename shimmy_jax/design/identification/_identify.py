@@ -160,7 +160,9 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
     if method == "multiple":
         window = default_window(records) if window is None else float(window)
         ms = build_layout(records, channels, window)
-        ms_kernel = Kernel(model, free, channels, load_rule, float(rtol), float(atol), _max_steps(ms))
+        # The shooting stages only need to find the basin: tolerances of at most 1e-6 (the last stage uses rtol).
+        ms_kernel = Kernel(model, free, channels, load_rule, max(float(rtol), 1e-6), max(float(atol), 1e-8),
+                           _max_steps(ms))
         g, m = _window_guess(model, params, records, ms, observable, initial)
         scale = scale_rec[ms["rec"]]
         a = _args(ms, params, p0, log_mask, g, scale, m, observable,

@@ -6,7 +6,7 @@ as (y0 - guess) / scale. Each window is one Dopri5 solve with forward-mode deriv
 (`diffrax.ForwardMode`, what the Gauss-Newton Jacobian needs), all windows vmapped; the residuals
 are the channel misfits divided by their noise level, and, between consecutive windows of a record,
 the continuity defects (end state of a window minus initial state of the next, in state scales)
-times a large weight. Padding and fixed components carry zero masks.
+times a large weight, and a weak prior on the states (`PRIOR_WEIGHT`). Padding and fixed components carry zero masks.
 """
 
 from __future__ import annotations
@@ -20,7 +20,13 @@ from ...models import GearModel
 from ...models._params import G_STANDARD
 from ...models._runway import FlatRunway
 
-__all__ = ["Kernel"]
+__all__ = ["Kernel", "PRIOR_WEIGHT"]
+
+PRIOR_WEIGHT = 1e-3
+"""Weight of a weak prior on the fitted initial states, (y0 - guess) / scale: 1/1000 of a state scale costs
+as much as a sample a standard deviation off. It pins the directions the records hardly see (the strut's
+slow vertical motion in a short window, say), which would otherwise leave the Gauss-Newton steps
+wandering, and changes a well-determined state by a negligible fraction of its uncertainty."""
 
 
 class Kernel(eqx.Module):
@@ -66,7 +72,8 @@ class Kernel(eqx.Module):
             diffrax.ODETerm(field), diffrax.Dopri5(), t0=t0, t1=t1, dt0=None, y0=y0, args=p,
             saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
             stepsize_controller=diffrax.PIDController(rtol=self.rtol, atol=self.atol),
-            max_steps=self.max_steps, adjoint=diffrax.ForwardMode(), throw=False)
+            max_steps=self.max_steps, adjoint=diffrax.ForwardMode(), throw=False,
+            event=diffrax.Event(lambda t, y, args, **kw: self.model.out_of_bounds(y)))
         return sol.ys[0], sol.ys[1][-1]
 
     def _window(self, theta, y0, win, a):
@@ -124,5 +131,6 @@ class Kernel(eqx.Module):
         data = (obs - a["z"]) * a["winv"][:, None, :] * a["mask"]
         nxt = jnp.maximum(a["nxt"], 0)
         defect = (y_end - y0[nxt]) / a["scale"][nxt] * a["defect_mask"] * a["wc"]
-        r = jnp.concatenate([data.ravel(), defect.ravel()])
+        prior = x["u"] * a["u_mask"] * PRIOR_WEIGHT
+        r = jnp.concatenate([data.ravel(), defect.ravel(), prior.ravel()])
         return jnp.where(jnp.isfinite(r), r, 1e6)

@@ -23,7 +23,7 @@ def _lm(kernel, x0, args, rtol, atol, max_steps):
     return sol.value, sol.result == optx.RESULTS.successful, sol.stats["num_steps"]
 
 
-def least_squares(kernel, x0, args, rtol: float = 1e-8, atol: float = 1e-10, max_steps: int = 100):
+def least_squares(kernel, x0, args, rtol: float = 1e-7, atol: float = 1e-9, max_steps: int = 100):
     """Minimises |kernel.residuals(x, args)|^2 from x0 by Levenberg-Marquardt.
 
     Returns:
