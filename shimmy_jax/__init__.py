@@ -62,6 +62,10 @@ from .design._targets import CalibrationCase as CalibrationCase
 from .design._targets import load_targets as load_targets
 from .design._uncertain import Uncertain as Uncertain
 from .design._uncertain import parse_uncertain as parse_uncertain
+from .design.identification._identify import identify as identify
+from .design.identification._records import Record as Record
+from .design.identification._records import read_record as read_record
+from .design.identification._result import Identification as Identification
 from .models import MODELS as MODELS
 from .models import NLG5 as NLG5
 from .models import GearModel as GearModel

@@ -15,6 +15,7 @@ import warnings
 from .. import _interrupts
 from .._errors import ShimmyError, Terminated
 from . import _cycles as _cli_cycles
+from . import _identify as _cli_identify
 from . import _optimise as _cli_optimise
 from . import _reproduce as _cli_reproduce
 from . import _risk as _cli_risk
@@ -128,6 +129,7 @@ COMMANDS = [
     _cli_optimise.register,
     _cli_rollout.register,
     _cli_risk.register,
+    _cli_identify.register,
 ]
 
 

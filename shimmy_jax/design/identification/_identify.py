@@ -49,6 +49,10 @@ STEPS_PER_SECOND = 20_000
 """Dopri5 step budget per simulated second of a window (the default gear takes ~8000 at rtol 1e-8)."""
 
 
+STATE_STEPS = 20
+"""Levenberg-Marquardt steps of the first stage (the windows' states alone: only a start for the next)."""
+
+
 def _max_steps(layout) -> int:
     span = float(np.max(layout["t1"] - layout["t0"]))
     return int(next(s for s in POW2 if s >= max(4096, STEPS_PER_SECOND * span)) if
@@ -168,7 +172,8 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
         a = _args(ms, params, p0, log_mask, g, scale, m, observable,
                   np.tile(winv[:1], (ms["t0"].size, 1)), defect_weight)
         xm = {"theta": jnp.zeros(len(free)), "u": jnp.zeros((ms["t0"].size, n))}
-        xm, _, k1 = least_squares(ms_kernel, xm, {**a, "theta_mask": jnp.zeros(len(free))}, max_steps=max_iterations)
+        xm, _, k1 = least_squares(ms_kernel, xm, {**a, "theta_mask": jnp.zeros(len(free))},
+                                  max_steps=min(max_iterations, STATE_STEPS))
         xm, _, k2 = least_squares(ms_kernel, xm, a, max_steps=max_iterations)
         iterations += k1 + k2
         y0 = np.asarray(predict(ms_kernel, xm, a)[3])
