@@ -78,6 +78,7 @@ nav:
       - Risk under uncertainty: risk.md
       - Gradients and design: optimisation.md
       - Calibration: calibration.md
+      - Identification: identification.md
       - The paper, reproduced: reproduction.md
       - Performance: performance.md
       - Architecture: architecture.md
@@ -98,4 +99,5 @@ nav:
       - Rollouts: reference/rollouts.md
       - Risk: reference/risk.md
       - Gradients and design: reference/design.md
+      - Identification: reference/identification.md
       - Errors: reference/errors.md

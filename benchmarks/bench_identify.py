@@ -1,0 +1,59 @@
+"""Benchmark of `identify`: three noisy records of the standard shimmying case, start 10 % off.
+
+Run as `python benchmarks/bench_identify.py [--single] [--duration S]`. The records are made outside
+the code under test (scipy's DOP853 on tests/reference_nlg5.py, the independent NumPy gear) at 20, 40
+(inside the unstable band, 10.2-58.3 m/s) and 65 m/s (outside), 500 samples/s, psi only, noise
+2e-4 rad; the start is 10 % off in K_psi, C_psi, sigma and c1. Prints the wall time (compilation
+included: a fresh process), the estimates against the truth with their intervals, and the same fit by
+single shooting alone with --single (what the multiple-shooting stages buy). Target: under 60 s.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--single", action="store_true", help="also fit by single shooting from the same start")
+    ap.add_argument("--duration", type=float, default=0.3, help="record length, s")
+    ap.add_argument("--seed", type=int, default=1)
+    args = ap.parse_args()
+    from identification_records import TRUTH, synthetic_psi
+
+    import shimmy_jax as sj
+
+    records = []
+    for i, (V, psi0) in enumerate([(20.0, 0.01), (40.0, 0.01), (65.0, 0.02)]):
+        t, z, _ = synthetic_psi(V, psi0, args.duration, 500.0, 2e-4, seed=args.seed * 10 + i)
+        records.append(sj.Record(t=t, speed=V, channels={"psi": z}, name=f"V{V:g}"))
+    free = ("K_psi", "C_psi", "sigma", "c1")
+    start = sj.NLG5Params.defaults().replace(K_psi=22000.0, C_psi=13.5, M_s=750.0, sigma=0.33, c1=-27270.0)
+    start = start.with_load_rule()
+    print(f"# bench_identify {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, "
+          f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}")
+    for method in ("multiple", "single") if args.single else ("multiple",):
+        t0 = time.perf_counter()
+        res = sj.identify(records, start, free, load_rule=True, method=method, rtol=1e-7, atol=1e-9)
+        wall = time.perf_counter() - t0
+        print(f"{method} shooting: {wall:.1f} s, converged {res.converged}, {res.iterations} LM steps")
+        for k in free:
+            inside = res.ci95_low[k] <= TRUTH[k] <= res.ci95_high[k]
+            print(f"  {k:>6}: truth {TRUTH[k]:.6g}, estimate {res.estimates[k]:.6g} +- {res.std_errors[k]:.3g} "
+                  f"[{res.ci95_low[k]:.6g}, {res.ci95_high[k]:.6g}] {'holds' if inside else 'MISSES'} the truth")
+        print(f"  residual RMS {res.residual_rms}, noise {res.noise}")
+        for w in res.warnings:
+            print(f"  warning: {w}")
+
+
+if __name__ == "__main__":
+    main()
