@@ -27,15 +27,21 @@ def main() -> None:
     ap.add_argument("--single", action="store_true", help="also fit by single shooting from the same start")
     ap.add_argument("--duration", type=float, default=0.3, help="record length, s")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--coverage", type=int, default=0, metavar="N",
+                    help="then N more noise draws (seeds seed+1...): how often each 95 %% interval holds the truth")
     args = ap.parse_args()
     from identification_records import TRUTH, synthetic_psi
 
     import shimmy_jax as sj
 
-    records = []
-    for i, (V, psi0) in enumerate([(20.0, 0.01), (40.0, 0.01), (65.0, 0.02)]):
-        t, z, _ = synthetic_psi(V, psi0, args.duration, 500.0, 2e-4, seed=args.seed * 10 + i)
-        records.append(sj.Record(t=t, speed=V, channels={"psi": z}, name=f"V{V:g}"))
+    def make(seed):
+        records = []
+        for i, (V, psi0) in enumerate([(20.0, 0.01), (40.0, 0.01), (65.0, 0.02)]):
+            t, z, _ = synthetic_psi(V, psi0, args.duration, 500.0, 2e-4, seed=seed * 10 + i)
+            records.append(sj.Record(t=t, speed=V, channels={"psi": z}, name=f"V{V:g}"))
+        return records
+
+    records = make(args.seed)
     free = ("K_psi", "C_psi", "sigma", "c1")
     start = sj.NLG5Params.defaults().replace(K_psi=22000.0, C_psi=13.5, M_s=750.0, sigma=0.33, c1=-27270.0)
     start = start.with_load_rule()
@@ -45,7 +51,7 @@ def main() -> None:
         t0 = time.perf_counter()
         res = sj.identify(records, start, free, load_rule=True, method=method, rtol=1e-7, atol=1e-9)
         wall = time.perf_counter() - t0
-        print(f"{method} shooting: {wall:.1f} s, converged {res.converged}, {res.iterations} LM steps")
+        print(f"{method} shooting: {wall:.1f} s, converged {res.converged}, {res.iterations} LM steps", flush=True)
         for k in free:
             inside = res.ci95_low[k] <= TRUTH[k] <= res.ci95_high[k]
             print(f"  {k:>6}: truth {TRUTH[k]:.6g}, estimate {res.estimates[k]:.6g} +- {res.std_errors[k]:.3g} "
@@ -53,6 +59,15 @@ def main() -> None:
         print(f"  residual RMS {res.residual_rms}, noise {res.noise}")
         for w in res.warnings:
             print(f"  warning: {w}")
+    held = {k: 0 for k in free}
+    for n in range(args.coverage):
+        t0 = time.perf_counter()
+        res = sj.identify(make(args.seed + 1 + n), start, free, load_rule=True, rtol=1e-7, atol=1e-9)
+        for k, ok in res.covers(TRUTH).items():
+            held[k] += ok
+        print(f"draw {n + 1}: {time.perf_counter() - t0:.1f} s, converged {res.converged}, "
+              + ", ".join(f"{k} {res.estimates[k]:.6g} +- {res.std_errors[k]:.3g}" for k in free)
+              + f"; held so far {held}", flush=True)
 
 
 if __name__ == "__main__":
