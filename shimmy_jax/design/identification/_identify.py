@@ -26,6 +26,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..._errors import ArgumentError
+from ..._jit import bucket
 from ...models._convention import model_and_params
 from ._kernel import Kernel
 from ._layout import POW2, build_layout
@@ -54,9 +55,9 @@ STATE_STEPS = 20
 
 
 def _max_steps(layout) -> int:
-    span = float(np.max(layout["t1"] - layout["t0"]))
-    return int(next(s for s in POW2 if s >= max(4096, STEPS_PER_SECOND * span)) if
-               STEPS_PER_SECOND * span <= POW2[-1] else math.ceil(STEPS_PER_SECOND * span))
+    """The step limit of a layout's window solves: the budget of its longest window, in a power of two."""
+    need = max(4096, math.ceil(STEPS_PER_SECOND * float(np.max(layout["t1"] - layout["t0"]))))
+    return bucket(need, POW2) if need <= POW2[-1] else need
 
 
 def _args(layout, base, p0, log_mask, guess, scale, u_mask, observable, winv, wc):
