@@ -21,6 +21,7 @@ _ORDER = (
     "freeplay",
     "rollout",
     "risk",
+    "identification",
 )
 
 
