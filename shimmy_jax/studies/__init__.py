@@ -22,6 +22,7 @@ _ORDER = (
     "criticality",
     "rollout",
     "risk",
+    "identification",
 )
 
 
