@@ -5,7 +5,7 @@ M_s = 750 kg, F_z = M_s g) are made by `simulate` at rtol 1e-10 (the production 
 identification kernel), plus Gaussian noise, and fitted by `identify` from a start off in every free
 key. Quick: one record at 30 m/s, K_psi alone from 7.5 % off, the rest start, single shooting. Full:
 records at 20, 40 (inside the band) and 65 m/s (outside), K_psi, C_psi, sigma and c1 from 10 % off,
-the staged multiple-shooting fit and single shooting alone. The tests (tests/design, tests/cli) fit
+the staged multiple-shooting fit (single shooting alone is `benchmarks/bench_identify.py --single`). The tests (tests/design, tests/cli) fit
 records from an independent NumPy solver instead.
 """
 
@@ -46,8 +46,9 @@ def run(out: Path, quick: bool = False) -> StudyResult:
         records = [_record(sj, truth, V, p0, 0.3, 500.0, 2e-4, i + 1)
                    for i, (V, p0) in enumerate([(20.0, 0.01), (40.0, 0.01), (65.0, 0.02)])]
         free, off = ("K_psi", "C_psi", "sigma", "c1"), {"K_psi": 1.1, "C_psi": 0.9, "sigma": 1.1, "c1": 0.9}
-        cases = [("multiple", dict(method="multiple", rtol=1e-7, atol=1e-9)),
-                 ("single", dict(method="single", rtol=1e-7, atol=1e-9))]
+        # Single shooting alone from the same start is the benchmark's comparison (bench_identify.py --single):
+        # minutes more of the main job for a comparison these short records cannot decide (docs/identification.md).
+        cases = [("multiple", dict(method="multiple", rtol=1e-7, atol=1e-9))]
     start = truth.replace(**{k: float(getattr(truth, k)) * f for k, f in off.items()}).with_load_rule()
     rows, lines, findings, figures = [], [], {}, []
     for label, kw in cases:
