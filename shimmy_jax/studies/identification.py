@@ -5,7 +5,8 @@ M_s = 750 kg, F_z = M_s g) are made by `simulate` at rtol 1e-10 (the production 
 identification kernel), plus Gaussian noise, and fitted by `identify` from a start off in every free
 key. Quick: one record at 30 m/s, K_psi alone from 7.5 % off, the rest start, single shooting. Full:
 records at 20, 40 (inside the band) and 65 m/s (outside), K_psi, C_psi, sigma and c1 from 10 % off,
-the staged multiple-shooting fit (single shooting alone is `benchmarks/bench_identify.py --single`). The tests (tests/design, tests/cli) fit
+the staged multiple-shooting fit (single shooting alone is `benchmarks/bench_identify.py --single`).
+The tests (tests/design, tests/cli) fit
 records from an independent NumPy solver instead.
 """
 
