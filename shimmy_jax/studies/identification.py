@@ -6,8 +6,7 @@ identification kernel), plus Gaussian noise, and fitted by `identify` from a sta
 key. Quick: one record at 30 m/s, K_psi alone from 7.5 % off, the rest start, single shooting. Full:
 records at 20, 40 (inside the band) and 65 m/s (outside), K_psi, C_psi, sigma and c1 from 10 % off,
 the staged multiple-shooting fit (single shooting alone is `benchmarks/bench_identify.py --single`).
-The tests (tests/design, tests/cli) fit
-records from an independent NumPy solver instead.
+The tests (tests/design, tests/cli) fit records from an independent NumPy solver instead.
 """
 
 from __future__ import annotations
