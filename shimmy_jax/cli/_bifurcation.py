@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from .._errors import ArgumentError
 from ._common import (
     Output,
     add_model_options,
@@ -22,14 +21,11 @@ def _cmd_bifurcation(args) -> int:
     from ..plot._criticality import plot_bifurcation_plane
 
     model, params = load_model_and_params(args)
-    if args.folds:
-        raise ArgumentError("--folds", True, "not given: the fold-of-cycles curves are not computed by this "
-                            "release (the Hopf curves and their points are)")
     files = ["bifurcation_plane.png", "bifurcation.json"]
     out = Output.open(args, files, command=args.command, optional=True)
     with translate_errors(_FLAGS):
         diagram = bifurcation_diagram(params, args.y, args.y_min, args.y_max, args.v_min, args.v_max, model=model,
-                                      max_points=args.max_points)
+                                      max_points=args.max_points, folds=args.folds)
     result = diagram.to_json_dict()
     if out.dir is not None:
         out.figure("bifurcation_plane.png",
@@ -51,6 +47,12 @@ def _cmd_bifurcation(args) -> int:
         freq = ", ".join(f"{f:.6g}" for f in p["frequency_hz"])
         print(f"{p['type']}: {p['speed_mps']:.10g} m/s, {args.y} = {p['y']:.10g}, {freq} Hz"
               + ("" if p["converged"] else " (refinement did not converge)"))
+    for i, c in enumerate(diagram.fold_cycle_curves):
+        print(f"fold-of-cycles curve {i + 1}: {len(c['speed_mps'])} points, speed {min(c['speed_mps']):.6g}-"
+              f"{max(c['speed_mps']):.6g} m/s, {args.y} {min(c['y']):.6g}-{max(c['y']):.6g}, amplitude "
+              f"{min(c['amplitude_rad']):.3g}-{max(c['amplitude_rad']):.3g} rad; ends: {'; '.join(c['end_reasons'])}")
+    if args.folds and not diagram.fold_cycle_curves:
+        print("no fold of cycles found (no subcritical Hopf point on the lines searched)")
     if out.dir is not None:
         print(f"wrote {out.dir}/")
     return 0
@@ -65,7 +67,9 @@ def register(sub) -> None:
         "and refine its Bautin points (l1 = 0), double-Hopf points (a second pair on the imaginary axis) and folds "
         "(the curve's extreme --y) by Newton. With --json prints {\"parameter\": KEY, \"hopf_curves\": "
         "[{\"speed_mps\", \"y\", \"frequency_hz\", \"lyapunov_1\"}], \"points\": [{\"type\", \"speed_mps\", \"y\", "
-        "\"frequency_hz\", \"lyapunov_2\"}], \"fold_cycle_curves\": []}; lyapunov_2 is null (not computed). With "
+        "\"frequency_hz\", \"lyapunov_2\"}], \"fold_cycle_curves\": [{\"speed_mps\", \"y\", "
+        "\"amplitude_rad\"}]}; lyapunov_2 is null (not computed); fold_cycle_curves is empty without --folds "
+        "(the fold-of-cycles curves: where a stable straight run and a shimmy cycle stop coexisting). With "
         "--out DIR writes bifurcation_plane.png and bifurcation.json.",
     )
     add_model_options(p)
@@ -76,7 +80,8 @@ def register(sub) -> None:
     p.add_argument("--v-max", type=float, default=90.0, help="highest speed, m/s (default: 90)")
     p.add_argument("--max-points", type=int, default=200, help="points per Hopf curve at most (default: 200)")
     p.add_argument("--folds", action="store_true",
-                   help="also continue the fold-of-cycles curves (not available in this release: refused)")
+                   help="also continue the fold-of-cycles curves (the edge of the bistable region) from the folds of "
+                   "cycle branches at subcritical Hopf points; slow (limit cycles by shooting)")
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
     add_out_options(p, None)
     p.set_defaults(func=_cmd_bifurcation)

@@ -29,11 +29,14 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..._errors import ArgumentError
 from ...models._runway import FlatRunway
+from .._continuation import continue_cycles
+from .._critical import critical_speeds
 from .._shooting import CYCLE_ATOL, CYCLE_RTOL, _amplitudes, _residual
 from ._curve import with_value
 
-__all__ = ["fold_residual", "fold_correct", "fold_tangent", "fold_start", "trace_fold_curve"]
+__all__ = ["fold_residual", "fold_correct", "fold_tangent", "fold_start", "trace_fold_curve", "fold_cycle_curves"]
 
 CORRECTOR_ITERATIONS = 8
 STEP_TOL = 1e-7
@@ -205,3 +208,51 @@ def trace_fold_curve(model, params, key, us0, scale, box, *, ds=0.02, max_points
     ordered = list(reversed(halves[1])) + [_point(model, params, key, us0, scale, tols)] + halves[0]
     return {"speed_mps": [p[0] for p in ordered], "y": [p[1] for p in ordered],
             "amplitude_rad": [p[2] for p in ordered], "end_reasons": [reasons[1], reasons[0]]}
+
+
+def _near(V, y, curves, box, tol) -> bool:
+    """Whether (V, y) lies within tol (in units of the box) of a curve already traced."""
+    for cur in curves:
+        dv = (np.asarray(cur["speed_mps"]) - V) / (box[1] - box[0])
+        dy = (np.asarray(cur["y"]) - y) / (box[3] - box[2])
+        if np.min(np.hypot(dv, dy)) < tol:
+            return True
+    return False
+
+
+def fold_cycle_curves(model, params, key, ys, box, *, ds=0.02, max_points=60, amp_stop=1e-3, offset=0.03,
+                      branch_points=24) -> list:
+    """The fold-of-cycles curves met on the lines y = const in `ys`.
+
+    On each line, from every subcritical Hopf point (`critical_speeds`), the branch of cycles is continued
+    in speed (`continue_cycles`, started `offset` of the Hopf speed into its unstable side, ds = 0.2, so
+    it reaches the fold near the Hopf point in a few steps); each fold of that branch is refined at the
+    line's y (`fold_start`) and its curve followed in (V, y) (`trace_fold_curve`). A fold within 2 ds
+    (box units) of a curve already followed is skipped.
+
+    Returns:
+        one dict per curve: `speed_mps`, `y`, `amplitude_rad`, `end_reasons`.
+    """
+    curves = []
+    for y in ys:
+        p = params.replace(**{key: float(y)})
+        for cr in critical_speeds(p, box[0], box[1], model=model).report().crossings:
+            if cr["frequency_hz"] <= 0 or cr["criticality"] != "subcritical":
+                continue
+            V = cr["speed_mps"] * (1 + offset if cr["direction"] == "unstable" else 1 - offset)
+            if not box[0] < V < box[1]:
+                continue
+            try:
+                branch = continue_cycles(p, V, model=model, v_min=box[0], v_max=box[1], ds=0.2, ds_max=0.2,
+                                         max_points=branch_points)
+            except ArgumentError:
+                continue
+            for fp in branch.fold_points():
+                cycle = branch.cycles[fp["index"]]
+                if _near(cycle.speed_mps, float(y), curves, box, 2 * ds):
+                    continue
+                us, scale, ok = fold_start(model, params, key, cycle, float(y), box)
+                if ok:
+                    curves.append(trace_fold_curve(model, params, key, us, scale, box, ds=ds, max_points=max_points,
+                                                   amp_stop=amp_stop))
+    return curves

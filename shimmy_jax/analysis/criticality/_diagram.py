@@ -25,6 +25,7 @@ from .._arguments import _check_params, check_speed_range
 from .._critical import critical_speeds
 from ._codim2 import TESTS, event_frequencies, refine_event, test_values
 from ._curve import curve_correct, curve_tangent, unpack
+from ._cycle_folds import fold_cycle_curves
 from ._hopf import refine_hopf
 
 __all__ = ["BifurcationDiagram", "bifurcation_diagram"]
@@ -44,7 +45,9 @@ class BifurcationDiagram:
         points: one dict per point: `type` ("bautin", "double_hopf" or "fold"), `speed_mps`, `y`,
             `frequency_hz` ([f], or [f1, f2] at a double Hopf point), `lyapunov_2` (None: not
             computed), `converged` (the refinement met its tolerance).
-        fold_cycle_curves: the fold-of-cycles curves (empty: not computed by this release).
+        fold_cycle_curves: the fold-of-cycles curves (empty unless `folds=True`): one dict per curve,
+            `speed_mps`, `y`, `amplitude_rad` (the cycle's max |angle - equilibrium|, rad) and
+            `end_reasons` (module `_cycle_folds`).
     """
 
     model: str
@@ -60,7 +63,8 @@ class BifurcationDiagram:
                                       for c in self.hopf_curves],
                       "points": [{k: p[k] for k in ("type", "speed_mps", "y", "frequency_hz", "lyapunov_2")}
                                  for p in self.points],
-                      "fold_cycle_curves": self.fold_cycle_curves})
+                      "fold_cycle_curves": [{k: c[k] for k in ("speed_mps", "y", "amplitude_rad")}
+                                            for c in self.fold_cycle_curves]})
 
 
 def _starts(model, params, key, ys, v_min, v_max) -> list:
@@ -163,6 +167,7 @@ def bifurcation_diagram(
     ds: float = 0.02,
     max_points: int = 200,
     n_lines: int = 3,
+    folds: bool = False,
 ) -> BifurcationDiagram:
     """Hopf curves of straight running in (speed, `key`) with their Bautin, double-Hopf and fold points.
 
@@ -174,6 +179,9 @@ def bifurcation_diagram(
         ds: the arclength step in scaled unknowns (V and y by their ranges); up to 4 ds.
         max_points: points per curve at most.
         n_lines: lines y = const searched for starting Hopf points (>= 1).
+        folds: also follow the fold-of-cycles curves (`_cycle_folds.fold_cycle_curves`), started on the
+            same lines and on the lines y_B +- (y_max - y_min) / 10 beside each Bautin point y_B, from the
+            folds of cycle branches continued from their subcritical Hopf points. Slow: cycles by shooting.
 
     Returns:
         `BifurcationDiagram`; its `points` are refined on the curve (module `_codim2`).
@@ -215,5 +223,13 @@ def bifurcation_diagram(
         curves.append({"speed_mps": us[:, 0].tolist(), "y": us[:, 1].tolist(),
                        "frequency_hz": (us[:, 2] / (2 * math.pi)).tolist(),
                        "lyapunov_1": [v["bautin"] for v in values], "end_reasons": reasons})
+    fold_curves = []
+    if folds:
+        ys = list(np.linspace(y_min, y_max, int(n_lines)))
+        for p in points:
+            if p["type"] == "bautin":
+                ys += [y for y in (p["y"] - 0.1 * (y_max - y_min), p["y"] + 0.1 * (y_max - y_min))
+                       if y_min <= y <= y_max]
+        fold_curves = fold_cycle_curves(model, params, key, sorted(ys), box, ds=ds)
     return BifurcationDiagram(model=model.name, parameter=key, hopf_curves=curves, points=points,
-                              fold_cycle_curves=[])
+                              fold_cycle_curves=fold_curves)

@@ -1,0 +1,100 @@
+"""Fold-of-cycles curves in (speed, M_friction) against independent computations.
+
+References: the fold of the branch of cycles at M_friction = 0.06 N m found without the fold system,
+as the minimum over the cycle's phase-section angle a = psi(0) of the speed V(a) at which a cycle
+through that angle exists (SciPy `root` on the shooting map in (other states, T, V), SciPy
+`minimize_scalar` over a); the Bautin point of the Hopf curve (`bifurcation_diagram`, docs/criticality.md:
+M_friction = 0.028480 N m at 10.2745 m/s), where the fold curve is born with zero amplitude.
+"""
+
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from conftest import STANDARD_SHIMMY
+from scipy.optimize import minimize_scalar, root
+
+import shimmy_jax as sj
+from shimmy_jax.analysis._shooting import CYCLE_ATOL, CYCLE_RTOL, _residual
+from shimmy_jax.analysis.criticality._cycle_folds import fold_start, trace_fold_curve
+
+Y = 0.06
+BOX = (0.5, 90.0, 0.0, 0.5)
+BAUTIN = (10.2745, 0.028480)  # (V m/s, M_friction N m), docs/criticality.md
+
+
+@pytest.fixture(scope="module")
+def fold():
+    params = sj.NLG5Params.defaults().replace(**STANDARD_SHIMMY).with_load_rule().replace(friction_smoothing=1.0)
+    p = params.replace(M_friction=Y)
+    t0 = time.perf_counter()
+    branch = sj.continue_cycles(p, 10.6, v_min=5.0, v_max=90.0, ds=0.2, ds_max=0.2, max_points=22)
+    (fp,) = branch.fold_points()
+    cycle = branch.cycles[fp["index"]]
+    us, scale, ok = fold_start(sj.NLG5(), params, "M_friction", cycle, Y, BOX)
+    assert ok
+    t1 = time.perf_counter()
+    curve = trace_fold_curve(sj.NLG5(), params, "M_friction", us, scale, BOX, max_points=80)
+    print(f"branch and fold start {t1 - t0:.1f} s, curve {time.perf_counter() - t1:.1f} s")
+    n = sj.NLG5().n_states
+    z = np.asarray(us[:n + 3] * scale[:n + 3])
+    return {"params": p, "cycle": cycle, "z": z, "curve": curve}
+
+
+def _independent_fold(p, z):
+    """min over a of V(a): the cycle through psi(0) = a, by SciPy root on (states 1.., T, V)."""
+    model = sj.NLG5()
+    n = model.n_states
+    tols = (jnp.asarray(CYCLE_RTOL), jnp.asarray(CYCLE_ATOL), 20_000)
+
+    def F(u, a):
+        x0 = jnp.concatenate([jnp.asarray([a]), u[:n - 1]])
+        return _residual(model, p, u[n], x0, u[n - 1], x0, x0, *tols)
+
+    F_jit = jax.jit(F)
+    J_jit = jax.jit(jax.jacfwd(F))
+    guess = [np.concatenate([z[1:n], [z[n], z[n + 1]]])]
+
+    def speed(a):
+        sol = root(lambda u: np.asarray(F_jit(jnp.asarray(u), a)), guess[0],
+                   jac=lambda u: np.asarray(J_jit(jnp.asarray(u), a)), method="hybr", tol=1e-13)
+        assert sol.success and np.max(np.abs(sol.fun)) < 1e-9
+        guess[0] = sol.x
+        return float(sol.x[n])
+
+    a0 = float(z[0])
+    lo, hi = sorted((0.8 * a0, 1.2 * a0))
+    best = minimize_scalar(speed, bounds=(lo, hi), method="bounded", options={"xatol": 1e-8})
+    return best.fun, best.x
+
+
+@pytest.mark.slow
+def test_fold_point_matches_the_minimum_speed_of_the_branch(fold):
+    n = sj.NLG5().n_states
+    z = fold["z"]
+    assert z[n + 2] == pytest.approx(Y, abs=1e-12)  # refined at the line's y
+    V_ref, a_ref = _independent_fold(fold["params"], z)
+    print(f"fold system V = {z[n + 1]:.10f} m/s, psi(0) = {z[0]:.8f}; independent V = {V_ref:.10f}, a = {a_ref:.8f}")
+    assert z[n + 1] == pytest.approx(V_ref, rel=1e-8)
+    assert z[0] == pytest.approx(a_ref, rel=2e-3)  # a flat minimum: a to the root of V's tolerance
+    # The branch's own fold (a grid point of continue_cycles) is no better than its step.
+    assert abs(fold["cycle"].speed_mps - V_ref) < 1e-3
+
+
+@pytest.mark.slow
+def test_fold_curve_is_born_at_the_bautin_point(fold):
+    curve = fold["curve"]
+    print({k: [round(x, 6) for x in v] if k != "end_reasons" else v for k, v in curve.items()})
+    assert "Bautin" in curve["end_reasons"][0]
+    amp = np.asarray(curve["amplitude_rad"])
+    y = np.asarray(curve["y"])
+    V = np.asarray(curve["speed_mps"])
+    assert np.all(np.diff(y) > 0) and np.all(np.diff(amp) > 0)  # the fold shrinks as friction falls
+    # Near a Bautin point y - y_B is proportional to the amplitude squared: extrapolate to zero amplitude.
+    k = np.polyfit(amp[:4] ** 2, y[:4], 1)
+    kv = np.polyfit(amp[:4] ** 2, V[:4], 1)
+    print(f"end y = {y[0]:.6f}, V = {V[0]:.6f}; extrapolated y = {k[1]:.6f}, V = {kv[1]:.6f}")
+    assert k[1] == pytest.approx(BAUTIN[1], abs=2e-4)
+    assert kv[1] == pytest.approx(BAUTIN[0], abs=2e-3)
