@@ -86,8 +86,11 @@ def test_cli_bifurcation_json_out_and_refusals(tmp_path, capsys):
     # A box with no Hopf point: said so, exit 0.
     assert main(argv[:7] + ["--y-max", "5000", "--v-min", "1", "--v-max", "150"]) == 0
     assert "no Hopf point" in capsys.readouterr().out
-    assert main(argv + ["--folds"]) != 0
-    assert "--folds" in capsys.readouterr().err
+    # --folds: computed (Somieski's onset is supercritical on the lines searched: no fold of cycles).
+    assert main(argv + ["--folds", "--json"]) == 0
+    folded = json.loads(capsys.readouterr().out)
+    assert set(folded) == set(obj) and folded["hopf_curves"] == obj["hopf_curves"]
+    assert all(set(c) == {"speed_mps", "y", "amplitude_rad"} for c in folded["fold_cycle_curves"])
     assert main(argv[:4] + ["Fz"] + argv[5:]) != 0
     assert "Fz" in capsys.readouterr().err
     assert main(argv[:6] + ["-5"] + argv[7:]) != 0

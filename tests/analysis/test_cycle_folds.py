@@ -98,3 +98,12 @@ def test_fold_curve_is_born_at_the_bautin_point(fold):
     print(f"end y = {y[0]:.6f}, V = {V[0]:.6f}; extrapolated y = {k[1]:.6f}, V = {kv[1]:.6f}")
     assert k[1] == pytest.approx(BAUTIN[1], abs=2e-4)
     assert kv[1] == pytest.approx(BAUTIN[0], abs=2e-3)
+
+
+def test_fold_cycle_curves_in_the_json():
+    curve = {"speed_mps": [10.29, 10.30], "y": [0.05, 0.06], "amplitude_rad": [0.0074, 0.0087],
+             "end_reasons": ["amplitude fell below amp_stop (a Bautin point)", "reached the point limit"]}
+    d = sj.BifurcationDiagram(model="nlg5", parameter="M_friction", hopf_curves=[], points=[],
+                              fold_cycle_curves=[curve])
+    (c,) = d.to_json_dict()["fold_cycle_curves"]
+    assert c == {k: curve[k] for k in ("speed_mps", "y", "amplitude_rad")}

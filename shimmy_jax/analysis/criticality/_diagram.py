@@ -177,7 +177,7 @@ def bifurcation_diagram(
         v_min, v_max: the speed range, m/s.
         model: the gear model.
         ds: the arclength step in scaled unknowns (V and y by their ranges); up to 4 ds.
-        max_points: points per curve at most.
+        max_points: points per curve (Hopf and fold of cycles) at most.
         n_lines: lines y = const searched for starting Hopf points (>= 1).
         folds: also follow the fold-of-cycles curves (`_cycle_folds.fold_cycle_curves`), started on the
             same lines and on the lines y_B +- (y_max - y_min) / 10 beside each Bautin point y_B, from the
@@ -230,6 +230,6 @@ def bifurcation_diagram(
             if p["type"] == "bautin":
                 ys += [y for y in (p["y"] - 0.1 * (y_max - y_min), p["y"] + 0.1 * (y_max - y_min))
                        if y_min <= y <= y_max]
-        fold_curves = fold_cycle_curves(model, params, key, sorted(ys), box, ds=ds)
+        fold_curves = fold_cycle_curves(model, params, key, sorted(ys), box, ds=ds, max_points=int(max_points))
     return BifurcationDiagram(model=model.name, parameter=key, hopf_curves=curves, points=points,
                               fold_cycle_curves=fold_curves)
