@@ -36,8 +36,12 @@ def plot_bifurcation_plane(diagram, *, title="Hopf curves", y_label=None):
         if pts:
             ax.plot([p["speed_mps"] for p in pts], [p["y"] for p in pts], marker, color="k", ms=7, ls="none",
                     label=label)
-    for cc in getattr(diagram, "fold_cycle_curves", []):
-        ax.plot(cc["speed_mps"], cc["y"], color="0.4", lw=1.2, ls=":", label="fold of cycles")
+    for k, cc in enumerate(getattr(diagram, "fold_cycle_curves", [])):
+        ax.plot(cc["speed_mps"], cc["y"], color="0.4", lw=1.2, ls=":", label="fold of cycles" if k == 0 else None)
+        band = _bistable_polygon(cc, diagram.hopf_curves)
+        if band is not None:
+            ax.fill(band[:, 0], band[:, 1], color="C3", alpha=0.18, lw=0,
+                    label="bistable (straight run and shimmy)" if k == 0 else None)
     ax.set_xlabel("speed V [m/s]")
     ax.set_ylabel(y_label or diagram.parameter)
     ax.set_title(title)
@@ -45,6 +49,30 @@ def plot_bifurcation_plane(diagram, *, title="Hopf curves", y_label=None):
     if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8, loc="best")
     return fig
+
+
+def _bistable_polygon(fold_curve, hopf_curves):
+    """The region between a fold-of-cycles curve and the Hopf curve nearest its ends: the fold curve,
+    then the Hopf curve's stretch between the points nearest the fold curve's two ends (None if no Hopf
+    curve or a stretch of under two points)."""
+    fv, fy = np.asarray(fold_curve["speed_mps"], float), np.asarray(fold_curve["y"], float)
+    if len(fv) < 2 or not hopf_curves:
+        return None
+    best = None
+    for c in hopf_curves:
+        hv, hy = np.asarray(c["speed_mps"], float), np.asarray(c["y"], float)
+        sv = max(float(np.ptp(np.concatenate([hv, fv]))), 1e-12)  # the plane's scales
+        sy = max(float(np.ptp(np.concatenate([hy, fy]))), 1e-12)
+        ends = [int(np.argmin(np.hypot((hv - fv[e]) / sv, (hy - fy[e]) / sy))) for e in (0, -1)]
+        gap = sum(float(np.hypot((hv[i] - fv[e]) / sv, (hy[i] - fy[e]) / sy)) for i, e in zip(ends, (0, -1)))
+        if best is None or gap < best[0]:
+            best = (gap, hv, hy, ends)
+    _, hv, hy, (i0, i1) = best
+    stretch = np.arange(i0, i1 - 1, -1) if i1 < i0 else np.arange(i0, i1 + 1)
+    if len(stretch) < 2:
+        return None
+    hopf = np.column_stack([hv[stretch], hy[stretch]])[::-1]  # from the fold curve's last end back to its first
+    return np.vstack([np.column_stack([fv, fy]), hopf])
 
 
 def plot_lyapunov_scan(values, speeds, l1, *, x_label, title="First Lyapunov coefficient"):

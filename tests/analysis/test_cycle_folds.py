@@ -107,3 +107,20 @@ def test_fold_cycle_curves_in_the_json():
                               fold_cycle_curves=[curve])
     (c,) = d.to_json_dict()["fold_cycle_curves"]
     assert c == {k: curve[k] for k in ("speed_mps", "y", "amplitude_rad")}
+
+
+def test_bistable_region_is_drawn_between_fold_and_hopf_curves(tmp_path):
+    from shimmy_jax.plot._criticality import _bistable_polygon, plot_bifurcation_plane
+
+    ys = np.linspace(0.0, 0.2, 11)
+    hopf = {"speed_mps": list(10.0 + ys), "y": list(ys), "frequency_hz": [21.0] * 11,
+            "lyapunov_1": [-1.0] * 3 + [1.0] * 8}
+    fold = {"speed_mps": list(10.0 + ys[2:] - 0.05 * (ys[2:] - 0.04)), "y": list(ys[2:]),
+            "amplitude_rad": list(np.sqrt(ys[2:] - 0.04 + 1e-4)), "end_reasons": ["", ""]}
+    band = _bistable_polygon(fold, [hopf])
+    assert band.shape == (9 + 9, 2)  # the fold curve, then the Hopf curve back from y = 0.2 to y = 0.04
+    assert band[9, 1] == pytest.approx(0.2) and band[-1, 1] == pytest.approx(0.04)
+    d = sj.BifurcationDiagram(model="nlg5", parameter="M_friction", hopf_curves=[hopf], points=[],
+                              fold_cycle_curves=[fold])
+    plot_bifurcation_plane(d).savefig(tmp_path / "plane.png")
+    assert (tmp_path / "plane.png").stat().st_size > 1000
