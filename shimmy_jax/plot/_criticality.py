@@ -53,8 +53,9 @@ def plot_bifurcation_plane(diagram, *, title="Hopf curves", y_label=None):
 
 def _bistable_polygon(fold_curve, hopf_curves):
     """The region between a fold-of-cycles curve and the Hopf curve nearest its ends: the fold curve,
-    then the Hopf curve's stretch between the points nearest the fold curve's two ends (None if no Hopf
-    curve or a stretch of under two points)."""
+    then the Hopf curve's stretch between the points nearest the fold curve's two ends, nearest in y first
+    (a fold curve runs close beside its Hopf curve in speed) and in V among those (None if no Hopf curve or
+    a stretch of under two points)."""
     fv, fy = np.asarray(fold_curve["speed_mps"], float), np.asarray(fold_curve["y"], float)
     if len(fv) < 2 or not hopf_curves:
         return None
@@ -63,8 +64,9 @@ def _bistable_polygon(fold_curve, hopf_curves):
         hv, hy = np.asarray(c["speed_mps"], float), np.asarray(c["y"], float)
         sv = max(float(np.ptp(np.concatenate([hv, fv]))), 1e-12)  # the plane's scales
         sy = max(float(np.ptp(np.concatenate([hy, fy]))), 1e-12)
-        ends = [int(np.argmin(np.hypot((hv - fv[e]) / sv, (hy - fy[e]) / sy))) for e in (0, -1)]
-        gap = sum(float(np.hypot((hv[i] - fv[e]) / sv, (hy[i] - fy[e]) / sy)) for i, e in zip(ends, (0, -1)))
+        d = [np.abs(hy - fy[e]) / sy + 1e-3 * np.abs(hv - fv[e]) / sv for e in (0, -1)]
+        ends = [int(np.argmin(x)) for x in d]
+        gap = float(d[0][ends[0]] + d[1][ends[1]])
         if best is None or gap < best[0]:
             best = (gap, hv, hy, ends)
     _, hv, hy, (i0, i1) = best
