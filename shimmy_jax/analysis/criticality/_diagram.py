@@ -180,7 +180,7 @@ def bifurcation_diagram(
         max_points: points per curve (Hopf and fold of cycles) at most.
         n_lines: lines y = const searched for starting Hopf points (>= 1).
         folds: also follow the fold-of-cycles curves (`_cycle_folds.fold_cycle_curves`), started on the
-            same lines and on the lines y_B +- (y_max - y_min) / 10 beside each Bautin point y_B, from the
+            same lines and on the lines y_B +- (y_max - y_min) / 100 and / 10 beside each Bautin point y_B, from the
             folds of cycle branches continued from their subcritical Hopf points. Slow: cycles by shooting.
 
     Returns:
@@ -228,8 +228,8 @@ def bifurcation_diagram(
         ys = list(np.linspace(y_min, y_max, int(n_lines)))
         for p in points:
             if p["type"] == "bautin":
-                ys += [y for y in (p["y"] - 0.1 * (y_max - y_min), p["y"] + 0.1 * (y_max - y_min))
-                       if y_min <= y <= y_max]
+                ys += [p["y"] + sign * frac * (y_max - y_min) for sign in (-1, 1) for frac in (0.01, 0.1)
+                       if y_min <= p["y"] + sign * frac * (y_max - y_min) <= y_max]
         fold_curves = fold_cycle_curves(model, params, key, sorted(ys), box, ds=ds, max_points=int(max_points))
     return BifurcationDiagram(model=model.name, parameter=key, hopf_curves=curves, points=points,
                               fold_cycle_curves=fold_curves)
