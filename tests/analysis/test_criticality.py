@@ -138,6 +138,7 @@ def test_nlg5_l1_matches_a_numpy_finite_difference_evaluation(extra, v_guess, re
     assert point.lyapunov_1 == pytest.approx(l1_ref, rel=rel)
 
 
+@pytest.mark.slow  # 30 s: three models' critical speeds and Hopf kernels compiled
 def test_every_model_has_a_classified_hopf_point():
     nlg5 = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=750.0).with_load_rule()
     for model, params in ((sj.NLG5(), nlg5), (sj.Somieski(), None), (sj.Thota7(), None)):
@@ -191,6 +192,7 @@ def test_nlg5_l1_gradient_matches_finite_differences(standard_params):
 
 
 # ----- the normal form against the cycles ----------------------------------------------------------
+@pytest.mark.slow  # 14 s: shooting at three speeds
 def test_cycle_amplitude_near_the_hopf_point_matches_the_normal_form(standard_params):
     point = hopf_point(standard_params, 10.25)
     assert point.criticality == "supercritical" and point.transversality > 0

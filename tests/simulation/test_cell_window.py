@@ -80,7 +80,7 @@ def counted_windows(monkeypatch):
     return seen
 
 
-@pytest.mark.parametrize("cells", [1, 2, 3])
+@pytest.mark.parametrize("cells", [pytest.param(1, marks=pytest.mark.slow), 2, pytest.param(3, marks=pytest.mark.slow)])
 def test_fused_rough_lanes_same_bits_with_windows_as_with_the_table(monkeypatch, counted_windows, cells):
     """Rough lanes at 10-75 m/s (two realisations), stepped on windows of 1-3 cells, against the table
     read at every stage (window size 0): the same amplitudes, step counts and statuses, bit for bit.
