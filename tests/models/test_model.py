@@ -140,6 +140,8 @@ def test_declared_exact_equilibrium_zeroes_the_vector_field(model):
     rng = np.random.default_rng(7)
     base = model.Params.defaults()
     rhs_at = jax.jit(lambda y, p, v: model.rhs(0.0, y, p, v, sj.FlatRunway()))
+    jac_at = jax.jit(jax.jacfwd(lambda y, p, v: model.rhs(0.0, y, p, v, sj.FlatRunway())))
+    equilibrium_at = jax.jit(model.equilibrium)  # as the stability kernels call it (eager, thota7's takes 0.2 s)
     for trial in range(40):
         values = {}
         for k in base.keys():
@@ -147,9 +149,9 @@ def test_declared_exact_equilibrium_zeroes_the_vector_field(model):
             values[k] = v * rng.uniform(0.5, 1.5) if v != 0 else (rng.uniform(0.0, 0.01) if trial % 2 else 0.0)
         p = base.replace(**values)
         for V in (1.0, 20.0, 80.0):
-            y = np.asarray(model.equilibrium(p, V))
+            y = np.asarray(equilibrium_at(p, V))
             r = np.asarray(rhs_at(y, p, V))
-            scale = np.max(np.abs(np.asarray(jax.jacfwd(lambda yy, p=p, V=V: rhs_at(yy, p, V))(y)))) + 1.0
+            scale = np.max(np.abs(np.asarray(jac_at(y, p, V)))) + 1.0
             assert np.max(np.abs(r)) <= 1e-13 * scale, (trial, V, r)
             root = fsolve(lambda yy, p=p, V=V: np.asarray(rhs_at(yy, p, V)), y, xtol=1e-13)
             np.testing.assert_allclose(root, y, atol=1e-12)

@@ -309,7 +309,8 @@ _SHARD_SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("strategy", ["fused", "lockstep", pytest.param("vmap", marks=pytest.mark.slow)])
+@pytest.mark.parametrize("strategy", ["fused", pytest.param("lockstep", marks=pytest.mark.slow),
+                                      pytest.param("vmap", marks=pytest.mark.slow)])
 def test_sharded_sweep_equals_unsharded(strategy):
     """Four CPU devices in a subprocess (XLA_FLAGS must be set before JAX starts)."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), XLA_FLAGS="--xla_force_host_platform_device_count=4")
