@@ -62,6 +62,7 @@ def test_cycle_matches_long_simulation(standard_params_module):
     assert 15 < cyc.frequency_hz < 30
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_branch_joins_the_two_hopf_points(branch):
     v_lo, v_hi = _hopf(5.0, 20.0), _hopf(40.0, 70.0)
     assert branch.end_reasons[0].endswith("(Hopf point)") and branch.end_reasons[1].endswith("(Hopf point)")

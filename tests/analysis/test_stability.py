@@ -281,6 +281,7 @@ def test_nonzero_equilibrium_is_found_and_linearised(standard):
 
 
 # ----- other models: only the GearModel interface is used -----------------------------------------
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_thota7_crossings_match_published_values():
     """T7 (7 states, strut bent at straight running: beta_0 != 0) against the critical speeds
     measured with an independent NumPy bisection and recorded in docs/models.md (6 decimals)."""

@@ -215,6 +215,7 @@ def test_probability_of_one_monotone_parameter(calibrated, critical_damping):
     assert r.drivers["C_psi"] == pytest.approx(1.0, abs=0.05)  # the only input explains all variance
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_wilson_coverage_over_seeds(calibrated, critical_damping):
     """The 95 % interval holds the exact probability for at least 34 of 40 seeds (P < 0.5 % to fail
     for a true 95 % interval; a Wald interval or a wrong z fails it)."""

@@ -248,6 +248,7 @@ def test_t7_equilibrium_batches_and_differentiates():
     assert float(g_F) == pytest.approx(fd, rel=1e-6)
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_t7_gradient_through_equilibrium_and_solve_matches_finite_differences():
     # d/dF_z of a short run's mean psi^2: the load enters through beta_0 (optimistix's implicit
     # adjoint) and through the vector field (diffrax's adjoint).

@@ -50,7 +50,7 @@ def check(grad, fd, amp, values):
     assert np.all(np.abs(grad - fd) <= tol), np.abs(grad - fd) / tol
 
 
-@pytest.mark.parametrize("mode", ["forward", "reverse"])
+@pytest.mark.parametrize("mode", ["forward", pytest.param("reverse", marks=pytest.mark.slow)])
 def test_gradients_match_finite_differences(standard, fd, mode):
     r = amplitude_gradients(standard, SPEEDS, wrt=KEYS, settings=SETTINGS, mode=mode)
     assert r.ok and r.mode == mode

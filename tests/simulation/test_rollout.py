@@ -267,6 +267,7 @@ SHORT = dict(t_final=0.8, psi0=0.02, rtol=1e-10, atol=1e-13)
 """A short decelerating run (40 -> 31 m/s at 15 m/s^2) of the standard shimmying gear, still growing."""
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_peak_gradient_matches_central_differences():
     p = sj.NLG5Params.from_dict(STANDARD)
     prof = sj.linear_speed(40.0, decel=15.0, v_end=31.0)

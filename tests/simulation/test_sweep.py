@@ -247,6 +247,7 @@ def _resume_args(out_dir=None):
                 t_final=0.6, window=0.3, chunk_size=2, block=2, out_dir=out_dir, progress=False)
 
 
+@pytest.mark.slow  # kept out of the default run (under 10 minutes)
 def test_resume_after_kill_equals_uninterrupted_run(tmp_path):
     out = tmp_path / "chunks"
     env = dict(os.environ, PYTHONPATH=str(ROOT))
