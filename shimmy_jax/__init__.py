@@ -42,6 +42,7 @@ from .analysis._sensitivity import critical_speed_sensitivities as critical_spee
 from .analysis._shooting import Cycle as Cycle
 from .analysis._shooting import find_cycle as find_cycle
 from .analysis._stability_report import StabilityReport as StabilityReport
+from .analysis.criticality._bautin import second_lyapunov as second_lyapunov
 from .analysis.criticality._diagram import BifurcationDiagram as BifurcationDiagram
 from .analysis.criticality._diagram import bifurcation_diagram as bifurcation_diagram
 from .analysis.criticality._lyapunov import HopfPoint as HopfPoint

@@ -68,7 +68,8 @@ def register(sub) -> None:
         "(the curve's extreme --y) by Newton. With --json prints {\"parameter\": KEY, \"hopf_curves\": "
         "[{\"speed_mps\", \"y\", \"frequency_hz\", \"lyapunov_1\"}], \"points\": [{\"type\", \"speed_mps\", \"y\", "
         "\"frequency_hz\", \"lyapunov_2\"}], \"fold_cycle_curves\": [{\"speed_mps\", \"y\", "
-        "\"amplitude_rad\"}]}; lyapunov_2 is null (not computed); fold_cycle_curves is empty without --folds "
+        "\"amplitude_rad\"}]}; lyapunov_2 is the second Lyapunov coefficient at a Bautin point (null at the "
+        "others); fold_cycle_curves is empty without --folds "
         "(the fold-of-cycles curves: where a stable straight run and a shimmy cycle stop coexisting). With "
         "--out DIR writes bifurcation_plane.png and bifurcation.json.",
     )

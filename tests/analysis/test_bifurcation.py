@@ -110,6 +110,10 @@ def test_nlg5_friction_bautin_point(standard_params):
         below = sj.hopf_point(params.replace(M_friction=b["y"] * 0.9), b["speed_mps"])
         above = sj.hopf_point(params.replace(M_friction=b["y"] * 1.1), b["speed_mps"])
         assert below.criticality == "supercritical" and above.criticality == "subcritical"
+        # l2 < 0: the fold-of-cycles curve leaves on the subcritical side (checked against the fold
+        # curve's amplitudes in test_cycle_folds.py).
+        assert b["lyapunov_2"] < 0
+    assert [b["lyapunov_2"] for b in bautins] == pytest.approx([-1.3517e-4, -5.6181e-4], rel=1e-3)
 
 
 @pytest.mark.slow

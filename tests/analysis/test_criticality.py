@@ -21,6 +21,7 @@ import pytest
 from reference_nlg5 import TABLE1, rhs
 
 import shimmy_jax as sj
+from shimmy_jax.analysis.criticality._bautin import second_lyapunov_terms
 from shimmy_jax.analysis.criticality._hopf import adjoint_vector
 from shimmy_jax.analysis.criticality._lyapunov import criticality_label, hopf_point, lyapunov_gradients, lyapunov_terms
 
@@ -62,6 +63,49 @@ def test_planar_l1_matches_the_closed_form(w, c):
     q2 = q * np.exp(0.7j)
     l1b, _ = terms(q2, adjoint_vector(A, w, q2))
     assert float(l1b) == pytest.approx(expected, rel=1e-12, abs=1e-14)
+
+
+# ----- the second Lyapunov coefficient: the Bautin normal form in disguise -------------------------
+@jax.jit
+def _disguised_bautin(w, beta, c2, Q, K, phase):
+    """(l1, l2, G21) of zeta' = i w zeta + i beta zeta |zeta|^2 + c2 zeta |zeta|^4 (zeta = x + i y, c2
+    complex) in the coordinates u of x = u + Q(u) + K(u) (every quadratic and cubic monomial in both
+    components), with q rotated by `phase`."""
+
+    def chart(u):
+        x, y = u
+        return u + Q @ jnp.stack([x * x, x * y, y * y]) + K @ jnp.stack([x**3, x * x * y, x * y * y, y**3])
+
+    def normal_form(x):  # zeta' = (a + i b) zeta in real arithmetic
+        r2 = x[0] ** 2 + x[1] ** 2
+        a, b = c2.real * r2**2, w + beta * r2 + c2.imag * r2**2
+        return jnp.stack([a * x[0] - b * x[1], a * x[1] + b * x[0]])
+
+    def field(u):  # u' = (d chart / du)^-1 g(chart(u)), the 2 x 2 inverse written out
+        (a, b), (c, d) = jax.jacfwd(chart)(u)
+        g = normal_form(chart(u))
+        return jnp.stack([d * g[0] - b * g[1], a * g[1] - c * g[0]]) / (a * d - b * c)
+
+    y0 = jnp.zeros(2)
+    A = jax.jacfwd(field)(y0)
+    q = jnp.array([1.0, -1.0j]) / math.sqrt(2) * jnp.exp(1j * phase)
+    t = second_lyapunov_terms(field, y0, A, w, q, adjoint_vector(A, w, q))
+    return t.lyapunov_1, t.lyapunov_2, t.g21
+
+
+@pytest.mark.parametrize("w, beta, c2, seed", [(1.3, 0.7, -0.45 + 0.3j, 0), (0.8, -1.1, 0.6 - 0.9j, 1),
+                                               (2.0, 0.0, -0.2 + 0.0j, 2)])
+def test_planar_l2_matches_the_bautin_normal_form(w, beta, c2, seed):
+    # The normal form has l1 = 0 and, in Kuznetsov's normalisation (zeta = sqrt 2 z), l2 = 4 Re c2 / w.
+    # A random near-identity change of coordinates fills every term of the formula (h20, h11, h30, h21,
+    # h31, h22 all nonzero) and leaves l2 unchanged: it is invariant where l1 = 0.
+    rng = np.random.default_rng(seed)
+    Q, K = rng.normal(size=(2, 3)) * 0.8, rng.normal(size=(2, 4)) * 0.5
+    for phase in (0.0, 0.9):
+        l1, l2, g21 = _disguised_bautin(w, beta, c2, Q, K, phase)
+        assert abs(float(l1)) < 1e-14
+        assert float(l2) == pytest.approx(4 * c2.real / w, rel=1e-12, abs=1e-14)
+        assert float(g21.imag) == pytest.approx(4 * beta, rel=1e-12, abs=1e-14)  # G21 = 2 c1, c1 = 2 i beta
 
 
 def test_criticality_labels():

@@ -124,3 +124,22 @@ def test_bistable_region_is_drawn_between_fold_and_hopf_curves(tmp_path):
                               fold_cycle_curves=[fold])
     plot_bifurcation_plane(d).savefig(tmp_path / "plane.png")
     assert (tmp_path / "plane.png").stat().st_size > 1000
+
+
+@pytest.mark.slow
+def test_fold_curve_leaves_the_bautin_point_as_the_second_lyapunov_coefficient_says(fold):
+    # Near the Bautin point r' = r (mu + omega l1 r^2 + omega l2 r^4): the fold of cycles has
+    # |z|^2 = -l1 / (2 l2), with l1 = l1' (y - y_B) along the Hopf curve and the angle's amplitude
+    # 2 |q_angle| |z|, so y - y_B = -2 l2 amp^2 / (angle_factor^2 l1') to first order in amp^2.
+    curve = fold["curve"]
+    amp, y = np.asarray(curve["amplitude_rad"]), np.asarray(curve["y"])
+    base = fold["params"].replace(M_friction=BAUTIN[1])
+    point = sj.hopf_point(base, BAUTIN[0], model=sj.NLG5())
+    l2 = float(sj.second_lyapunov(base, point.speed_mps, model=sj.NLG5()))
+    dl1 = sj.lyapunov_gradients(base, point.speed_mps, model=sj.NLG5())["M_friction"]
+    predicted = -2 * l2 / (point.angle_factor**2 * dl1)
+    slopes = [np.polyfit(amp[:m] ** 2, y[:m], 1)[0] for m in (3, 4, 6)]
+    print(f"l2 = {l2:.6e}, dl1/dM = {dl1:.6e}, predicted dy/d(amp^2) = {predicted:.6g}, fitted {slopes}, "
+          f"amplitudes {amp[:6]}")
+    assert l2 < 0  # the fold curve leaves on the subcritical side (l1 > 0 there)
+    assert slopes[0] == pytest.approx(predicted, rel=0.02)

@@ -15,7 +15,7 @@ function g(u(theta)) is driven to zero by the Illinois variant of regula falsi i
 evaluation is a Newton solve of the augmented defining system, so each point satisfies the Hopf
 defining system to round-off and its test function to the last iterate's bracket: the iteration stops
 when the bracket in theta is below 1e-12 (about 1e-12 of the step in V and y; 1e-8 relative is the
-documented promise). The second Lyapunov coefficient l2 at a Bautin point is not computed (null).
+documented promise). The second Lyapunov coefficient l2 at a Bautin point is `_bautin`'s.
 """
 
 from __future__ import annotations

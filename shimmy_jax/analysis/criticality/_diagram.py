@@ -12,7 +12,6 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
@@ -23,15 +22,13 @@ from ...models._convention import default_model
 from ...models._params import Parameters
 from .._arguments import _check_params, check_speed_range
 from .._critical import critical_speeds
+from ._bautin import bautin_terms
 from ._codim2 import TESTS, event_frequencies, refine_event, test_values
-from ._curve import curve_correct, curve_tangent, unpack
+from ._curve import curve_correct, curve_tangent, unpack, with_value
 from ._cycle_folds import fold_cycle_curves
-from ._hopf import refine_hopf
+from ._hopf import refine_hopf_jit
 
 __all__ = ["BifurcationDiagram", "bifurcation_diagram"]
-
-_refine_jit = eqx.filter_jit(refine_hopf)
-
 
 @dataclasses.dataclass(frozen=True)
 class BifurcationDiagram:
@@ -43,8 +40,9 @@ class BifurcationDiagram:
         hopf_curves: one dict per curve: `speed_mps`, `y`, `frequency_hz`, `lyapunov_1` (lists, in
             order along the curve) and `end_reasons` (why each end stopped).
         points: one dict per point: `type` ("bautin", "double_hopf" or "fold"), `speed_mps`, `y`,
-            `frequency_hz` ([f], or [f1, f2] at a double Hopf point), `lyapunov_2` (None: not
-            computed), `converged` (the refinement met its tolerance).
+            `frequency_hz` ([f], or [f1, f2] at a double Hopf point), `lyapunov_2` (the second
+            Lyapunov coefficient at a Bautin point, `_bautin`; None at the other points), `converged`
+            (the refinement met its tolerance).
         fold_cycle_curves: the fold-of-cycles curves (empty unless `folds=True`): one dict per curve,
             `speed_mps`, `y`, `amplitude_rad` (the cycle's max |angle - equilibrium|, rad) and
             `end_reasons` (module `_cycle_folds`).
@@ -75,7 +73,7 @@ def _starts(model, params, key, ys, v_min, v_max) -> list:
         for cr in critical_speeds(p, v_min, v_max, model=model).report().crossings:
             if cr["frequency_hz"] <= 0:
                 continue
-            h = _refine_jit(model, p, jnp.asarray(cr["speed_mps"]))
+            h = refine_hopf_jit(model, p, jnp.asarray(cr["speed_mps"]))
             q = np.asarray(h.q)
             u = np.concatenate([[float(h.speed), float(y), float(h.omega)], q.real, q.imag])
             out.append((u, q))
@@ -139,9 +137,12 @@ def _events(model, params, key, ordered, scale) -> list:
             u, ok = refine_event(model, params, key, test, jnp.asarray(a), jnp.asarray(b), ga, gb, ca, scale,
                                  jnp.asarray(ta))
             u = np.asarray(u)
+            l2 = None
+            if test == "bautin":
+                l2 = float(bautin_terms(model, with_value(params, key, float(u[1])), float(u[0])).lyapunov_2)
             points.append({"type": test, "speed_mps": float(u[0]), "y": float(u[1]),
                            "frequency_hz": event_frequencies(model, params, key, test, jnp.asarray(u)),
-                           "lyapunov_2": None, "converged": bool(ok)})
+                           "lyapunov_2": l2 if l2 is None or math.isfinite(l2) else None, "converged": bool(ok)})
     return points, values
 
 

@@ -24,13 +24,14 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 
 from ...models._runway import FlatRunway
 from .._linearise import straight_running
 
-__all__ = ["HopfState", "adjoint_vector", "jacobian_at", "refine_hopf", "pick_pair"]
+__all__ = ["HopfState", "adjoint_vector", "jacobian_at", "refine_hopf", "refine_hopf_jit", "pick_pair"]
 
 _FLAT = FlatRunway()
 NEWTON_ITERATIONS = 8
@@ -134,3 +135,7 @@ def adjoint_vector(A, omega, q):
     bordered = jnp.block([[M, b[:, None]], [d[None, :], jnp.zeros((1, 1))]])
     p = jnp.linalg.solve(bordered, jnp.zeros(n + 1, jnp.complex128).at[n].set(1.0))[:n]
     return p / jnp.conj(jnp.vdot(p, q))
+
+
+refine_hopf_jit = eqx.filter_jit(refine_hopf)
+"""`refine_hopf` jitted once for every caller (the diagram's starts, the Bautin points' l2)."""
