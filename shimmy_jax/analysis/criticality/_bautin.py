@@ -98,7 +98,8 @@ def second_lyapunov_terms(f, y, A, omega, q, p) -> BautinTerms:
     # D_k = D(q^k, conj q^(3-k), u), D(v^3, u) = 2^-3 sum_k C(3, k) exp(i (2 k - 3) theta) D_k, and the
     # mean over five angles of exp(-i m theta) D(v^3, u) keeps one k alone for m = 3 and m = 1 (the same
     # for E with k = 3 of five). Repeating one direction lets XLA merge the equal tangent streams of the
-    # nested JVPs: 6 s less compilation for thota7 than the six distinct E(a^(5-m), b^m) forms.
+    # nested JVPs: for thota7, E compiled in 3.7 s this way against 13.5 s as the six distinct forms
+    # E(a^(5-m), b^m), and the D matrices in 1.8 s against 3.4 s (one loaded machine, one run).
     theta = 2 * jnp.pi * jnp.arange(_ANGLES) / _ANGLES
     v = (jnp.exp(1j * theta)[:, None] * q[None, :]).real
     d4 = jax.vmap(lambda vj: jax.vmap(lambda u: _nested_jvp(f, y, (vj, vj, vj, u)), out_axes=1)(eye))(v)
@@ -147,8 +148,7 @@ def _terms_jit(model, params, V, y_eq, A, omega, q):
 
 def bautin_terms(model: GearModel, params: Parameters, V) -> BautinTerms:
     """`bautin_core` on the host, in two programs: the Hopf point (`refine_hopf_jit`, which the diagram
-    has compiled already) and the terms, so that only the derivatives compile anew (4 s for thota7
-    instead of 15 s)."""
+    has compiled already) and the terms, so that only the derivatives compile anew."""
     h = refine_hopf_jit(model, params, jnp.asarray(V, jnp.float64))
     return _terms_jit(model, params, h.speed, h.y_eq, h.A, h.omega, h.q)
 
