@@ -4,7 +4,7 @@ The standard shimmying case (Table 1 with K_psi = 20000 N m/rad, C_psi = 15 N m 
 F_z = M_s g): the first Lyapunov coefficient at both Hopf points, and its value against the Coulomb
 friction torque M_friction (friction_smoothing 1 rad/s) at the onset, where it changes sign (a
 Bautin point). Without `--quick` also the Hopf curves in (speed, M_friction) with their refined
-Bautin points, and the seven-state model in (speed, F_z) with its Hopf loop, double-Hopf points
+Bautin points and their second Lyapunov coefficients, and the seven-state model in (speed, F_z) with its Hopf loop, double-Hopf points
 and folds, against the AUTO loop of the peer-model notes (torsional shimmy from about 9.8 to 56 m/s
 at 60 kN). Quick: a few Hopf points (one compilation of the Hopf kernel).
 """
@@ -43,6 +43,13 @@ def _scan(params, values):
     return rows
 
 
+def _side(l2) -> str:
+    if l2 is None:
+        return "l2 not available"
+    return ("the fold-of-cycles curve leaves on the subcritical side (a bistable band opens there)" if l2 < 0
+            else "the fold-of-cycles curve leaves on the supercritical side")
+
+
 def _full(out, params, figures, findings, lines):
     from .. import Thota7, bifurcation_diagram, critical_speeds
     from ..plot._base import save_figure
@@ -54,16 +61,18 @@ def _full(out, params, figures, findings, lines):
     figures.append("criticality_nlg5.png")
     bautin = [p for p in nlg5.points if p["type"] == "bautin"]
     findings["nlg5_bautin"] = [[p["speed_mps"], p["y"]] for p in bautin]
+    findings["nlg5_bautin_lyapunov_2"] = [p["lyapunov_2"] for p in bautin]
     lines += [f"- nlg5 Bautin point: {p['speed_mps']:.8g} m/s at M_friction = {p['y']:.8g} N m (refined on the "
-              "curve)" for p in bautin]
+              f"curve), l2 = {p['lyapunov_2']:.5g}: " + _side(p["lyapunov_2"]) for p in bautin]
     t7 = bifurcation_diagram(None, "F_z", 20e3, 200e3, 0.5, 90.0, model=Thota7(), ds=0.03)
     save_figure(plot_bifurcation_plane(t7, title="thota7: Hopf curves in (speed, F_z)", y_label="F_z [N]"),
                 out / "criticality_thota7.png")
     figures.append("criticality_thota7.png")
-    findings["thota7_points"] = [[p["type"], p["speed_mps"], p["y"]] for p in t7.points]
+    findings["thota7_points"] = [[p["type"], p["speed_mps"], p["y"], p["lyapunov_2"]] for p in t7.points]
     for p in t7.points:
         lines.append(f"- thota7 {p['type'].replace('_', ' ')}: {p['speed_mps']:.8g} m/s, F_z = {p['y']:.8g} N, "
-                     + ", ".join(f"{f:.5g}" for f in p["frequency_hz"]) + " Hz")
+                     + ", ".join(f"{f:.5g}" for f in p["frequency_hz"]) + " Hz"
+                     + (f", l2 = {p['lyapunov_2']:.5g}" if p["lyapunov_2"] is not None else ""))
     at60 = critical_speeds(Thota7().Params.defaults().replace(F_z=60e3), 0.5, 90.0, model=Thota7()).report()
     torsion = [c["speed_mps"] for c in at60.crossings if c["mode"] == "torsion"]
     findings["thota7_torsion_60kN"] = torsion
