@@ -53,6 +53,7 @@ from ...models._convention import default_model, model_keyword
 from ...models._params import Parameters
 from ...models._runway import FlatRunway
 from ._hopf import adjoint_vector, refine_hopf, refine_hopf_jit
+from ._multilinear import nested_jvp
 
 __all__ = ["BautinTerms", "bautin_core", "bautin_terms", "second_lyapunov", "second_lyapunov_terms"]
 
@@ -65,13 +66,6 @@ class BautinTerms(NamedTuple):
     lyapunov_2: jax.Array
     g21: jax.Array
     g32: jax.Array
-
-
-def _nested_jvp(f, x, directions):
-    """The len(directions)-th derivative of f at x along the real directions, by nested `jax.jvp`."""
-    if not directions:
-        return f(x)
-    return jax.jvp(lambda y: _nested_jvp(f, y, directions[1:]), (x,), (directions[0],))[1]
 
 
 def second_lyapunov_terms(f, y, A, omega, q, p) -> BautinTerms:
@@ -102,10 +96,10 @@ def second_lyapunov_terms(f, y, A, omega, q, p) -> BautinTerms:
     # E(a^(5-m), b^m), and the D matrices in 1.8 s against 3.4 s (one loaded machine, one run).
     theta = 2 * jnp.pi * jnp.arange(_ANGLES) / _ANGLES
     v = (jnp.exp(1j * theta)[:, None] * q[None, :]).real
-    d4 = jax.vmap(lambda vj: jax.vmap(lambda u: _nested_jvp(f, y, (vj, vj, vj, u)), out_axes=1)(eye))(v)
+    d4 = jax.vmap(lambda vj: jax.vmap(lambda u: nested_jvp(f, y, (vj, vj, vj, u)), out_axes=1)(eye))(v)
     D_qqq = 8.0 * jnp.mean(jnp.exp(-3j * theta)[:, None, None] * d4, axis=0)  # u -> D(q, q, q, u)
     D_qqqb = 8.0 / 3.0 * jnp.mean(jnp.exp(-1j * theta)[:, None, None] * d4, axis=0)  # u -> D(q, q, conj q, u)
-    e5 = jax.vmap(lambda vj: _nested_jvp(f, y, (vj,) * 5))(v)
+    e5 = jax.vmap(lambda vj: nested_jvp(f, y, (vj,) * 5))(v)
     E = 3.2 * jnp.mean(jnp.exp(-1j * theta)[:, None] * e5, axis=0)  # E(q, q, q, conj q, conj q)
 
     def solve(M, r):

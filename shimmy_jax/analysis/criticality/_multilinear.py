@@ -18,7 +18,14 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-__all__ = ["hopf_forms", "second_derivative", "third_derivative"]
+__all__ = ["hopf_forms", "nested_jvp", "second_derivative", "third_derivative"]
+
+
+def nested_jvp(f, x, directions):
+    """The len(directions)-th derivative of f at x along the real directions, by nested `jax.jvp`."""
+    if not directions:
+        return f(x)
+    return jax.jvp(lambda y: nested_jvp(f, y, directions[1:]), (x,), (directions[0],))[1]
 
 
 def _b_real(f, x, u, v):
