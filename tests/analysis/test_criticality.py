@@ -66,6 +66,31 @@ def test_planar_l1_matches_the_closed_form(w, c):
 
 
 # ----- the second Lyapunov coefficient: the Bautin normal form in disguise -------------------------
+def _bautin_normal_form(w, beta, c2):
+    def normal_form(x):  # zeta' = (a + i b) zeta in real arithmetic
+        r2 = x[0] ** 2 + x[1] ** 2
+        a, b = c2.real * r2**2, w + beta * r2 + c2.imag * r2**2
+        return jnp.stack([a * x[0] - b * x[1], a * x[1] + b * x[0]])
+
+    return normal_form
+
+
+def test_planar_l2_of_the_bautin_normal_form_itself():
+    # No change of coordinates: only the fifth-order term counts (every h_jk is zero), a quick check of
+    # E's polarisation and the normalisation (zeta = sqrt 2 z: l2 = 4 Re c2 / w).
+    @jax.jit
+    def terms(w, beta, c2):
+        field, y0 = _bautin_normal_form(w, beta, c2), jnp.zeros(2)
+        A = jax.jacfwd(field)(y0)
+        q = jnp.array([1.0, -1.0j]) / math.sqrt(2)
+        return second_lyapunov_terms(field, y0, A, w, q, adjoint_vector(A, w, q))
+
+    for w, beta, c2 in ((1.3, 0.7, -0.45 + 0.3j), (0.8, -1.1, 0.6 - 0.9j)):
+        t = terms(w, beta, c2)
+        assert float(t.lyapunov_2) == pytest.approx(4 * c2.real / w, rel=1e-12)
+        assert float(t.g32.imag) == pytest.approx(12 * 4 * c2.imag, rel=1e-12)  # G32 = 12 c2
+
+
 @jax.jit
 def _disguised_bautin(w, beta, c2, Q, K, phase):
     """(l1, l2, G21) of zeta' = i w zeta + i beta zeta |zeta|^2 + c2 zeta |zeta|^4 (zeta = x + i y, c2
@@ -76,10 +101,7 @@ def _disguised_bautin(w, beta, c2, Q, K, phase):
         x, y = u
         return u + Q @ jnp.stack([x * x, x * y, y * y]) + K @ jnp.stack([x**3, x * x * y, x * y * y, y**3])
 
-    def normal_form(x):  # zeta' = (a + i b) zeta in real arithmetic
-        r2 = x[0] ** 2 + x[1] ** 2
-        a, b = c2.real * r2**2, w + beta * r2 + c2.imag * r2**2
-        return jnp.stack([a * x[0] - b * x[1], a * x[1] + b * x[0]])
+    normal_form = _bautin_normal_form(w, beta, c2)
 
     def field(u):  # u' = (d chart / du)^-1 g(chart(u)), the 2 x 2 inverse written out
         (a, b), (c, d) = jax.jacfwd(chart)(u)
@@ -93,6 +115,7 @@ def _disguised_bautin(w, beta, c2, Q, K, phase):
     return t.lyapunov_1, t.lyapunov_2, t.g21
 
 
+@pytest.mark.slow  # 8-16 s: one compilation of fifth derivatives through the chart's Jacobian
 @pytest.mark.parametrize("w, beta, c2, seed", [(1.3, 0.7, -0.45 + 0.3j, 0), (0.8, -1.1, 0.6 - 0.9j, 1),
                                                (2.0, 0.0, -0.2 + 0.0j, 2)])
 def test_planar_l2_matches_the_bautin_normal_form(w, beta, c2, seed):
