@@ -122,7 +122,7 @@ def strut_bending_equilibrium(p: Thota7Params) -> Float[Array, ""]:
         p: T7 parameters (scalar fields; vmap for batches).
 
     Returns:
-        beta_0, rad, shape ().
+        beta_0, rad, shape (); NaN where Newton did not converge.
     """
     s = p.F_z * p.L / p.k_beta
 
@@ -133,8 +133,11 @@ def strut_bending_equilibrium(p: Thota7Params) -> Float[Array, ""]:
     # Cauchy termination on a dimensionless residual of size |beta|: atol 1e-15 stops
     # once a Newton step is below 1e-15 rad, after which the error is at round-off.
     solver = optx.Newton(rtol=1e-12, atol=1e-15)
-    sol = optx.root_find(residual, solver, s * jnp.sin(p.r), args=(s, p.r), max_steps=64)
-    return sol.value
+    # throw=False: a failed solve is NaN (reported as a failed equilibrium by every caller) rather than a
+    # runtime error raised through a host callback, which would also keep every program holding this
+    # solve out of the persistent compilation cache.
+    sol = optx.root_find(residual, solver, s * jnp.sin(p.r), args=(s, p.r), max_steps=64, throw=False)
+    return jnp.where(sol.result == optx.RESULTS.successful, sol.value, jnp.nan)
 
 
 class Thota7(GearModel):
