@@ -41,7 +41,7 @@ from ._setup import (
     observable_states,
     rest_state,
 )
-from ._solve import jacobian, least_squares, predict
+from ._solve import least_squares, predict
 from ._statistics import Z95, parameter_statistics
 
 __all__ = ["identify"]
@@ -50,8 +50,32 @@ STEPS_PER_SECOND = 20_000
 """Dopri5 step budget per simulated second of a window (the default gear takes ~8000 at rtol 1e-8)."""
 
 
-STATE_STEPS = 20
-"""Levenberg-Marquardt steps of the first stage (the windows' states alone: only a start for the next)."""
+STATE_STEPS = 10
+"""Levenberg-Marquardt step limit of the first stage (the windows' states alone: only a start for the next)."""
+
+STATE_DECREMENT = 1.0
+"""The first stage stops once a Gauss-Newton step would lower |r|^2 by less than this (one standard
+deviation from its optimum, in the start's noise units): it only has to bring each window near the data."""
+
+SHOOT_DECREMENT = 1.0
+"""The same for the multiple-shooting fit of everything (one standard deviation): the single-shooting
+stage moves from there to the exact optimum in a few steps."""
+
+SHOOT_STEPS = 30
+"""Step limit of the multiple-shooting fit of everything: near its optimum the heavily weighted
+continuity defects make Gauss-Newton converge only linearly (tens of steps for a small fraction of a
+standard deviation), which the single-shooting stage does not need."""
+
+FINAL_DECREMENT = 1e-1
+"""The same for the single-shooting stage: a full Gauss-Newton step would move the estimates by at most
+0.3 standard errors (0.1 measured on the benchmark's records); nearer, the steps alternate between
+rejection and acceptance for tens of steps, each moving the estimates by a few hundredths of one."""
+
+
+SHARED_WINDOWS = 2
+"""The single-shooting stage runs on the multiple-shooting layout's shape (one compiled program for all
+stages) when that has at most this many times its windows: padding windows cost a full solve each in
+the vmapped lock-step, which a compilation saved (seconds) repays only for a few."""
 
 
 def _max_steps(layout) -> int:
@@ -60,8 +84,10 @@ def _max_steps(layout) -> int:
     return bucket(need, POW2) if need <= POW2[-1] else need
 
 
-def _args(layout, base, p0, log_mask, guess, scale, u_mask, observable, winv, wc):
+def _args(layout, base, p0, log_mask, guess, scale, u_mask, observable, winv, wc, tol=None):
     a = {k: jnp.asarray(layout[k]) for k in ("t0", "t1", "ts", "z", "mask", "tv", "vv", "nxt")}
+    if tol is not None:
+        a["ode_tol"] = (jnp.asarray(float(tol[0])), jnp.asarray(float(tol[1])))
     defect = (layout["nxt"] >= 0)[:, None] & layout["valid"][:, None] & observable[None, :]
     a.update(base=base, p0=jnp.asarray(p0), log_mask=jnp.asarray(log_mask), theta_mask=jnp.ones(p0.size),
              y_guess=jnp.asarray(guess), scale=jnp.asarray(scale), u_mask=jnp.asarray(u_mask, jnp.float64),
@@ -151,59 +177,85 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
     p0 = np.array([float(getattr(params, k)) for k in free])
     log_mask = np.array([params.INFO[k].kind == "positive" for k in free])
     single = build_layout(records, channels, None)
-    kernel = Kernel(model, free, channels, load_rule, float(rtol), float(atol), _max_steps(single))
+    tol = (float(rtol), float(atol))
+    if method == "multiple":
+        window = default_window(records) if window is None else float(window)
+        ms = build_layout(records, channels, window)
+        if ms["shape"][0] <= SHARED_WINDOWS * single["shape"][0]:
+            # Both layouts padded to one shape, so that every stage runs the same two compiled programs
+            # (the Levenberg-Marquardt solve and the prediction; the tolerances are arguments).
+            shape = tuple(max(i, j) for i, j in zip(single["shape"], ms["shape"]))
+            single, ms = (build_layout(records, channels, w, shape) for w in (None, window))
+        # The shooting stages only need to find the basin: tolerances of at most 1e-5 (the last stage uses rtol).
+        ms_tol = (max(tol[0], 1e-5), max(tol[1], 1e-7))
+    else:
+        window = None
+    kernel = Kernel(model, free, channels, load_rule, tol[0], tol[1],
+                    max(_max_steps(single), _max_steps(ms)) if method == "multiple" else _max_steps(single))
     sigma, winv = _noise_weights(single, channels, noise, records)
     guess, u_mask = _window_guess(model, params, records, single, observable, initial)
     n = model.n_states
     # State scales: the RMS of each state over a solve at the start values, per record.
-    a = _args(single, params, p0, log_mask, guess, np.ones_like(guess), u_mask, observable, winv, 0.0)
+    a = _args(single, params, p0, log_mask, guess, np.ones_like(guess), u_mask, observable, winv, 0.0, tol)
     x = {"theta": jnp.zeros(len(free)), "u": jnp.zeros((single["t0"].size, n))}
     ys = np.asarray(predict(kernel, x, a)[1])
     rms = np.sqrt(np.mean(ys**2, axis=1))
     scale_rec = np.maximum(rms, 1e-6 * rms.max(axis=1, keepdims=True) + 1e-300)[: len(records)]
     iterations = 0
     if method == "multiple":
-        window = default_window(records) if window is None else float(window)
-        ms = build_layout(records, channels, window)
-        # The shooting stages only need to find the basin: tolerances of at most 1e-6 (the last stage uses rtol).
-        ms_kernel = Kernel(model, free, channels, load_rule, max(float(rtol), 1e-6), max(float(atol), 1e-8),
-                           _max_steps(ms))
         g, m = _window_guess(model, params, records, ms, observable, initial)
         scale = scale_rec[ms["rec"]]
         a = _args(ms, params, p0, log_mask, g, scale, m, observable,
-                  np.tile(winv[:1], (ms["t0"].size, 1)), defect_weight)
+                  np.tile(winv[:1], (ms["t0"].size, 1)), defect_weight, ms_tol)
         xm = {"theta": jnp.zeros(len(free)), "u": jnp.zeros((ms["t0"].size, n))}
-        xm, _, k1 = least_squares(ms_kernel, xm, {**a, "theta_mask": jnp.zeros(len(free))},
-                                  max_steps=min(max_iterations, STATE_STEPS))
-        xm, _, k2 = least_squares(ms_kernel, xm, a, max_steps=max_iterations)
+        # Both stages and the single-shooting one run one compiled program: the frozen parameters, the
+        # step limit, the stopping decrement and the solver's tolerances are arguments.
+        xm, _, k1, _, _ = least_squares(kernel, xm, {**a, "theta_mask": jnp.zeros(len(free))},
+                                        steps=min(max_iterations, STATE_STEPS), decrement_tol=STATE_DECREMENT,
+                                        max_steps=max_iterations)
+        xm, _, k2, _, _ = least_squares(kernel, xm, a, steps=min(max_iterations, SHOOT_STEPS),
+                                        decrement_tol=SHOOT_DECREMENT, max_steps=max_iterations)
         iterations += k1 + k2
-        y0 = np.asarray(predict(ms_kernel, xm, a)[3])
+        y0 = g + scale * np.asarray(xm["u"]) * m
         firsts = np.flatnonzero(ms["first"])
         guess[: len(records)] = y0[firsts]
         guess[len(records):] = guess[len(records) - 1]
         theta = xm["theta"]
     else:
-        window, theta = None, jnp.zeros(len(free))
+        theta = jnp.zeros(len(free))
     x = {"theta": theta, "u": jnp.zeros((single["t0"].size, n))}
     scale = np.vstack([scale_rec, np.repeat(scale_rec[-1:], single["t0"].size - len(records), 0)])
     n_unknowns = len(free) + int(u_mask.sum())
-    for repeat in range(2):
-        a = _args(single, params, p0, log_mask, guess, scale, u_mask, observable, winv, 0.0)
-        x, converged, k = least_squares(kernel, x, a, max_steps=max_iterations)
-        iterations += k
-        estimated = [c for c in channels if c not in noise]
-        if not estimated or repeat:
-            break
+    a = _args(single, params, p0, log_mask, guess, scale, u_mask, observable, winv, 0.0, tol)
+    x, converged, k, r, J = least_squares(kernel, x, a, steps=max_iterations, decrement_tol=FINAL_DECREMENT,
+                                          max_steps=max_iterations)
+    iterations += k
+    estimated = [c for c in channels if c not in noise]
+    if estimated:
+        # The noise levels not given, from the residuals; then the stage again with them, unless they only
+        # rescale every data residual alike (one channel), which moves the optimum by the weak prior's
+        # change of weight alone: then the data rows of r and J are rescaled instead.
         level = _residual_noise(kernel, x, a, channels, n_unknowns)
+        ratio = np.array([sigma[c] / level[c] if c in estimated else 1.0 for c in channels])
         sigma.update({c: level[c] for c in estimated})
         winv = np.tile(np.array([1.0 / sigma[c] for c in channels]), (single["t0"].size, 1))
+        a = _args(single, params, p0, log_mask, guess, scale, u_mask, observable, winv, 0.0, tol)
+        if np.allclose(ratio, ratio[0], rtol=1e-12, atol=0.0):
+            n_data = int(np.asarray(a["z"]).size)
+            r, J = np.array(r), np.array(J)
+            r[:n_data] *= ratio[0]
+            J[:n_data] *= ratio[0]
+        else:
+            x, converged, k, r, J = least_squares(kernel, x, a, steps=max_iterations,
+                                                  decrement_tol=FINAL_DECREMENT, max_steps=max_iterations)
+            iterations += k
     return _result(model, params, records, free, channels, noise, sigma, kernel, x, a, p0, log_mask,
-                   u_mask, observable, iterations, converged, method, window, start)
+                   u_mask, observable, iterations, converged, method, window, start, r, J)
 
 
 def _result(model, params, records, free, channels, noise, sigma, kernel, x, a, p0, log_mask, u_mask,
-            observable, iterations, converged, method, window, start) -> Identification:
-    r, J = (np.asarray(v) for v in jacobian(kernel, x, a))
+            observable, iterations, converged, method, window, start, r, J) -> Identification:
+    r, J = np.asarray(r), np.asarray(J)
     P = len(free)
     keep = np.concatenate([np.ones(P, bool), np.asarray(u_mask, bool).ravel()])
     theta = np.asarray(x["theta"])

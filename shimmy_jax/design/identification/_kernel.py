@@ -50,6 +50,11 @@ class Kernel(eqx.Module):
             p = eqx.tree_at(lambda q: q.F_z, p, p.M_s * G_STANDARD)
         return p
 
+    def tolerances(self, a):
+        """(rtol, atol) of the window solves: the arguments' "ode_tol" where given (traced, so that stages
+        solved to different tolerances share one compiled program), else the kernel's own."""
+        return a["ode_tol"] if "ode_tol" in a else (self.rtol, self.atol)
+
     def _observe(self, ys, p):
         outs = None
         cols = []
@@ -61,7 +66,7 @@ class Kernel(eqx.Module):
                 cols.append(outs[c][0])
         return jnp.stack(cols, axis=-1)
 
-    def _solve(self, p, y0, t0, t1, ts, tv, vv):
+    def _solve(self, p, y0, t0, t1, ts, tv, vv, tol):
         """One Dopri5 solve of a window: (the states on ts, the end state)."""
         runway = FlatRunway()
 
@@ -71,7 +76,7 @@ class Kernel(eqx.Module):
         sol = diffrax.diffeqsolve(
             diffrax.ODETerm(field), diffrax.Dopri5(), t0=t0, t1=t1, dt0=None, y0=y0, args=p,
             saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-            stepsize_controller=diffrax.PIDController(rtol=self.rtol, atol=self.atol),
+            stepsize_controller=diffrax.PIDController(rtol=tol[0], atol=tol[1]),
             max_steps=self.max_steps, adjoint=diffrax.ForwardMode(), throw=False,
             event=diffrax.Event(lambda t, y, args, **kw: self.model.out_of_bounds(y)))
         return sol.ys[0], sol.ys[1][-1]
@@ -79,7 +84,7 @@ class Kernel(eqx.Module):
     def _window(self, theta, y0, win, a):
         """One window: (its channels on its samples (S, C), its end state (n,))."""
         p = self.params(theta, a)
-        ys, y_end = self._solve(p, y0, *win)
+        ys, y_end = self._solve(p, y0, *win, self.tolerances(a))
         return self._observe(ys, p), y_end, ys
 
     def _windows(self, theta, y0, a):

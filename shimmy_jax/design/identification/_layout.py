@@ -23,18 +23,20 @@ def _windows_of(t_start: float, t_end: float, window: float | None) -> np.ndarra
     return np.linspace(t_start, t_end, n + 1)
 
 
-def build_layout(records, channels: tuple[str, ...], window: float | None) -> dict:
+def build_layout(records, channels: tuple[str, ...], window: float | None, at_least=(1, 1, 1)) -> dict:
     """The padded window arrays of `records` (NumPy), with the index bookkeeping.
 
     Args:
         records: checked `Record`s.
         channels: the channel names of the fit, in the order of the channel axis.
         window: window length, s (None: one window per record, single shooting).
+        at_least: (windows, samples, speed points): pad to at least these (another layout's shape, so
+            that both run one compiled program).
 
     Returns:
         a dict of arrays: t0, t1 (W,), ts (W, S), z and mask (W, S, C), tv, vv (W, K), rec, nxt (W,)
         (the record of each window, the next window of the same record or -1), first (W,) (the first
-        window of its record), valid (W,), and n_windows (the real windows).
+        window of its record), valid (W,), n_windows (the real windows) and shape ((W, S, K)).
     """
     wins = []
     for ri, r in enumerate(records):
@@ -55,9 +57,9 @@ def build_layout(records, channels: tuple[str, ...], window: float | None) -> di
             wins.append(dict(t0=lo, t1=hi, ts=times, z=z, mask=mask, tv=tv, vv=vv, rec=ri,
                              nxt=len(wins) + 1 if not last else -1, first=k == 0))
     n_w = len(wins)
-    W = bucket(n_w, POW2)
-    S = bucket(max(max(w["ts"].size for w in wins), 8), POW2)
-    K = bucket(max(max(w["tv"].size for w in wins), 2), POW2)
+    W = max(bucket(n_w, POW2), at_least[0])
+    S = max(bucket(max(max(w["ts"].size for w in wins), 8), POW2), at_least[1])
+    K = max(bucket(max(max(w["tv"].size for w in wins), 2), POW2), at_least[2])
     C = len(channels)
     out = dict(t0=np.zeros(W), t1=np.zeros(W), ts=np.zeros((W, S)), z=np.zeros((W, S, C)),
                mask=np.zeros((W, S, C)), tv=np.zeros((W, K)), vv=np.zeros((W, K)),
@@ -75,4 +77,5 @@ def build_layout(records, channels: tuple[str, ...], window: float | None) -> di
         out["rec"][i], out["first"][i], out["valid"][i] = w["rec"], w["first"] and i < n_w, i < n_w
         out["nxt"][i] = w["nxt"] if i < n_w else -1
     out["n_windows"] = n_w
+    out["shape"] = (W, S, K)
     return out
