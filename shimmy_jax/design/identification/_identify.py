@@ -72,6 +72,10 @@ FINAL_DECREMENT = 1e-1
 rejection and acceptance for tens of steps, each moving the estimates by a few hundredths of one."""
 
 
+SHOOT_RTOL = 1e-5
+"""The multiple-shooting stages' solver tolerance (at least; atol 1/100 of it): they only have to find
+the basin, and the single-shooting stage solves to the `rtol` asked."""
+
 SHARED_WINDOWS = 2
 """The single-shooting stage runs on the multiple-shooting layout's shape (one compiled program for all
 stages) when that has at most this many times its windows: padding windows cost a full solve each in
@@ -186,8 +190,7 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
             # (the Levenberg-Marquardt solve and the prediction; the tolerances are arguments).
             shape = tuple(max(i, j) for i, j in zip(single["shape"], ms["shape"]))
             single, ms = (build_layout(records, channels, w, shape) for w in (None, window))
-        # The shooting stages only need to find the basin: tolerances of at most 1e-5 (the last stage uses rtol).
-        ms_tol = (max(tol[0], 1e-5), max(tol[1], 1e-7))
+        ms_tol = (max(tol[0], SHOOT_RTOL), max(tol[1], 1e-2 * SHOOT_RTOL))
     else:
         window = None
     kernel = Kernel(model, free, channels, load_rule, tol[0], tol[1],

@@ -1,13 +1,14 @@
-"""Least-squares solves of a fit's residuals: optimistix Levenberg-Marquardt, its Jacobian, predictions.
+"""Least-squares solves of a fit's residuals (optimistix Levenberg-Marquardt, with their Jacobian), predictions.
 
 One program per kernel and shape (`eqx.filter_jit`) serves every stage of `identify` on that shape:
 what differs between stages (the parameters frozen by a mask, the step limit, the stopping
-tolerance) are arguments, not constants. The Levenberg-Marquardt solver is optimistix's (its damped
-Newton descent and trust region, `AbstractGaussNewton`); only its stopping rule is added to:
+tolerance, the solver's tolerances) are arguments, not constants. The Levenberg-Marquardt solver is
+optimistix's (its damped Newton descent and trust region, `AbstractGaussNewton`), in unknowns scaled
+to unit Jacobian columns at the start; only its stopping rule is added to:
 
 - the Gauss-Newton decrement, r^T J (J^T J)^+ J^T r (the decrease of |r|^2 a full Gauss-Newton step
-  predicts), below `decrement`: with residuals in noise units this is the squared distance to the
-  optimum in standard deviations, so 1e-4 stops within 0.01 standard error in every direction
+  predicts), below `decrement_tol`: with residuals in noise units this is the squared distance to the
+  optimum in standard errors, so 0.01 stops within 0.1 standard error in every direction
   (optimistix's own Cauchy test, every residual component steady to rtol, atol, also stops it);
 - a step limit `steps` (at most the static `max_steps`).
 
@@ -25,11 +26,19 @@ import jax.numpy as jnp
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
-__all__ = ["least_squares", "jacobian", "predict", "decrement", "INITIAL_DAMPING"]
+__all__ = ["least_squares", "predict", "decrement", "INITIAL_DAMPING", "SCALE_COLUMNS", "TRUST_GROW"]
 
 INITIAL_DAMPING = 1e-2
 """Levenberg-Marquardt's first damping relative to the Jacobian's column norms at the start (optimistix
 starts at a damping of 1 on the unknowns it is given; the unknowns are scaled to make that this)."""
+
+SCALE_COLUMNS = True
+"""Whether the unknowns are scaled to unit Jacobian columns (False: as given, for an ablation)."""
+
+TRUST_GROW = 0.5
+"""The trust region grows after a step that achieved this fraction of its predicted decrease
+(optimistix's default is 0.99, which keeps a fit's damping, once it has grown, for tens of steps
+that each shrink the cost a little)."""
 
 
 def decrement(J, r):
@@ -54,9 +63,7 @@ class _FitLM(optx.AbstractGaussNewton):
     def __init__(self, rtol, atol):
         self.rtol, self.atol, self.norm = rtol, atol, optx.max_norm
         self.descent = optx.DampedNewtonDescent()
-        # The step grows once it achieves half the predicted decrease (optimistix's default asks 99 %, which
-        # keeps a fit's damping, once it has grown, for tens of steps that each shrink the cost a little).
-        self.search = optx.ClassicalTrustRegion(high_cutoff=0.5)
+        self.search = optx.ClassicalTrustRegion(high_cutoff=TRUST_GROW)
         self.verbose = lambda **kw: None
 
     def terminate(self, fn, y, args, options, state, tags):
@@ -106,25 +113,17 @@ def least_squares(kernel, x0, args, steps: int, decrement_tol: float, rtol: floa
     """
     flat, unravel = ravel_pytree(x0)
     ones = unravel(jnp.ones_like(flat))
-    a = {**args, "lm_steps": jnp.asarray(1), "lm_decrement": jnp.asarray(float(decrement_tol))}
+    a = {**args, "lm_steps": jnp.asarray(min(steps, max_steps)), "lm_decrement": jnp.asarray(float(decrement_tol))}
+    if not SCALE_COLUMNS:
+        x, ok, k, r, J = _lm(kernel, x0, a, ones, rtol, atol, max_steps)
+        return x, bool(ok), int(k), r, J
+    a["lm_steps"] = jnp.asarray(1)
     _, _, _, _, J0 = _lm(kernel, x0, a, ones, rtol, atol, max_steps)
     norms = jnp.linalg.norm(J0, axis=0)
     unit = unravel(jnp.where(norms > 0, 1.0 / (jnp.sqrt(INITIAL_DAMPING) * jnp.where(norms > 0, norms, 1.0)), 1.0))
     a["lm_steps"] = jnp.asarray(max(min(steps, max_steps) - 1, 1))
     x, ok, k, r, J = _lm(kernel, x0, a, unit, rtol, atol, max_steps)
     return x, bool(ok), int(k) + 1, r, J
-
-
-@eqx.filter_jit
-def _jac(kernel, x, args):
-    flat, unravel = ravel_pytree(x)
-    J = jax.jacfwd(lambda f: kernel.residuals(unravel(f), args))(flat)
-    return kernel.residuals(x, args), J
-
-
-def jacobian(kernel, x, args):
-    """(residuals, Jacobian with respect to the flattened x: theta first, then u row by row)."""
-    return _jac(kernel, x, args)
 
 
 @eqx.filter_jit
