@@ -90,6 +90,7 @@ nav:
       - Freeplay: notebooks/04_freeplay.ipynb
       - Risk: notebooks/05_risk.ipynb
       - Rollouts: notebooks/06_rollout.ipynb
+      - Identification: notebooks/07_identification.ipynb
   - API reference:
       - Simulation: reference/simulation.md
       - Sweeps: reference/sweeps.md

@@ -3,7 +3,7 @@
 Run as `python benchmarks/bench_identify.py [--single] [--duration S] [--speeds 20,40,65]`. The records
 are made outside the code under test (scipy's DOP853 on tests/reference_nlg5.py, the independent NumPy
 gear) at 20, 40 (inside the unstable band, 10.2-58.3 m/s) and 65 m/s (outside), 500 samples/s, psi
-only, noise 2e-4 rad; the start is 10 % off in K_psi, C_psi, sigma and c1. Prints the wall and CPU
+only, noise 2e-4 rad; the start is 10 % off (`--offset`) in K_psi, C_psi, sigma and c1. Prints the wall and CPU
 time (compilation included: a fresh process; JAX's persistent compilation cache is not switched on
 by the library), the estimates against the truth with their intervals, and the same fit by single
 shooting alone with --single (what the multiple-shooting stages buy). Target: under 60 s.
@@ -30,6 +30,7 @@ def main() -> None:
     ap.add_argument("--single", action="store_true", help="also fit by single shooting from the same start")
     ap.add_argument("--duration", type=float, default=0.3, help="record length, s")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--offset", type=float, default=0.1, help="start off the truth by this fraction in every key")
     ap.add_argument("--speeds", default="20,40,65", help="record speeds, m/s (psi0 0.02 rad above 58.3 m/s)")
     ap.add_argument("--tune", action="append", default=[], metavar="NAME=VALUE",
                     help="override a module constant of the identification package (ablations)")
@@ -56,11 +57,13 @@ def main() -> None:
 
     records = make(args.seed)
     free = ("K_psi", "C_psi", "sigma", "c1")
-    start = sj.NLG5Params.defaults().replace(K_psi=22000.0, C_psi=13.5, M_s=750.0, sigma=0.33, c1=-27270.0)
+    up, down = 1.0 + args.offset, 1.0 - args.offset  # 10 %: K_psi 22000, C_psi 13.5, sigma 0.33, c1 -27270
+    start = sj.NLG5Params.defaults().replace(K_psi=20000.0 * up, C_psi=15.0 * down, M_s=750.0, sigma=0.3 * up,
+                                             c1=-30300.0 * down)
     start = start.with_load_rule()
     print(f"# bench_identify {datetime.datetime.now(datetime.UTC):%Y-%m-%d %H:%M} UTC, "
           f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}; "
-          f"{len(records)} records of {args.duration:g} s at {args.speeds} m/s"
+          f"{len(records)} records of {args.duration:g} s at {args.speeds} m/s, start {args.offset:.0%} off"
           + (f"; {args.tune}" if args.tune else ""))
     for method in ("multiple", "single") if args.single else ("multiple",):
         t0, c0 = time.perf_counter(), os.times()
