@@ -46,8 +46,8 @@ def run(out: Path, quick: bool = False) -> StudyResult:
         records = [_record(sj, truth, V, p0, 0.3, 500.0, 2e-4, i + 1)
                    for i, (V, p0) in enumerate([(20.0, 0.01), (40.0, 0.01), (65.0, 0.02)])]
         free, off = ("K_psi", "C_psi", "sigma", "c1"), {"K_psi": 1.1, "C_psi": 0.9, "sigma": 1.1, "c1": 0.9}
-        # Single shooting alone from the same start is the benchmark's comparison (bench_identify.py --single):
-        # minutes more of the main job for a comparison these short records cannot decide (docs/identification.md).
+        # Single shooting alone from the same start is the benchmark's comparison (bench_identify.py --single
+        # --duration 1.5): on records long enough to decide it, minutes more of the main job (docs/identification.md).
         cases = [("multiple", dict(method="multiple", rtol=1e-7, atol=1e-9))]
     start = truth.replace(**{k: float(getattr(truth, k)) * f for k, f in off.items()}).with_load_rule()
     rows, lines, findings, figures = [], [], {}, []
