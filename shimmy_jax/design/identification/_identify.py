@@ -9,11 +9,14 @@ The phases: check everything (`_records`, `_setup`), lay the records out in fixe
 2. multiple shooting, parameters and states together, the windows tied by heavily weighted
    continuity defects: a start 10-20 % off in stiffness costs a fraction of a cycle of phase per
    window, not tens of cycles, so the fit does not fall into a wrong minimum;
-3. single shooting from there (each record one solve from its fitted initial state), to the exact
-   optimum of the records' likelihood; the noise levels not given are re-estimated from its
-   residuals and the stage repeated once with them;
+3. single shooting from there (each record one solve from its fitted initial state), to the
+   optimum of the records' likelihood (within `FINAL_DECREMENT`); the noise levels not given are
+   re-estimated from its residuals and the stage repeated once with them (or, when that only
+   rescales the data residuals alike, their rows of r and J rescaled);
 
-and the statistics from the Gauss-Newton Jacobian at that optimum (`_statistics`).
+every stage in one compiled program where the layouts allow (`SHARED_WINDOWS`), each stopped by
+the Gauss-Newton decrement (`_solve`); and the statistics from the Gauss-Newton Jacobian at that
+optimum (`_statistics`), the last solve's own.
 `method="single"` runs stage 3 alone from the start (the naive fit, for comparison).
 """
 
@@ -165,7 +168,8 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
         method: "multiple" (the staged multiple-shooting fit) or "single" (single shooting only).
         load_rule: keep F_z = M_s g (F_z cannot then be free).
         rtol, atol: the solves' tolerances.
-        max_iterations: Levenberg-Marquardt step limit per stage.
+        max_iterations: Levenberg-Marquardt step limit per stage (the two shooting stages stop at
+            `STATE_STEPS` and `SHOOT_STEPS` steps if sooner).
         defect_weight: weight of the continuity defects (in state scales) in multiple shooting.
 
     Returns:
