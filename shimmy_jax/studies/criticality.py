@@ -4,9 +4,9 @@ The standard shimmying case (Table 1 with K_psi = 20000 N m/rad, C_psi = 15 N m 
 F_z = M_s g): the first Lyapunov coefficient at both Hopf points, and its value against the Coulomb
 friction torque M_friction (friction_smoothing 1 rad/s) at the onset, where it changes sign (a
 Bautin point). Without `--quick` also the Hopf curves in (speed, M_friction) with their refined
-Bautin points and their second Lyapunov coefficients, and the seven-state model in (speed, F_z) with its Hopf loop, double-Hopf points
-and folds, against the AUTO loop of the peer-model notes (torsional shimmy from about 9.8 to 56 m/s
-at 60 kN). Quick: a few Hopf points (one compilation of the Hopf kernel).
+Bautin points and their second Lyapunov coefficients, and the seven-state model in (speed, F_z) with
+its Hopf loop, double-Hopf points and folds, against the AUTO loop of the peer-model notes (torsional
+shimmy from about 9.8 to 56 m/s at 60 kN). Quick: a few Hopf points (one compilation of the Hopf kernel).
 """
 
 from __future__ import annotations
