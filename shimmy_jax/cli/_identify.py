@@ -33,10 +33,13 @@ def _noise(items) -> dict:
 
 
 def _json(result) -> dict:
-    return {"estimates": result.estimates, "std_errors": result.std_errors, "ci95_low": result.ci95_low,
+    out = {"estimates": result.estimates, "std_errors": result.std_errors, "ci95_low": result.ci95_low,
             "ci95_high": result.ci95_high, "correlation": np.asarray(result.correlation).tolist(),
             "free": list(result.free), "residual_rms": result.residual_rms, "iterations": result.iterations,
             "converged": result.converged, "warnings": list(result.warnings)}
+    if result.profile_low is not None:
+        out.update(profile_low=result.profile_low, profile_high=result.profile_high)
+    return out
 
 
 def _residual_rows(rec, fitted):
@@ -74,7 +77,7 @@ def _cmd_identify(args) -> int:
         if len(set(stems)) != len(stems):
             raise ArgumentError("records", args.record, "record files with distinct names")
         kw = dict(model=model, initial=args.initial, noise=noise, window=args.window, load_rule=args.load_rule,
-                  max_iterations=args.max_iterations, rtol=args.rtol, atol=args.atol)
+                  max_iterations=args.max_iterations, rtol=args.rtol, atol=args.atol, profile=args.profile)
         if args.max_iterations < 1:
             raise ArgumentError("max_iterations", args.max_iterations, "an integer >= 1")
         _check_args(records, params, args.free, model, args.initial, "multiple", noise, args.window,
@@ -125,6 +128,8 @@ def register(sub) -> None:
     p.add_argument("--max-iterations", type=int, default=200, help="Levenberg-Marquardt steps per stage")
     p.add_argument("--rtol", type=float, default=1e-8, help="relative tolerance of the solves")
     p.add_argument("--atol", type=float, default=1e-10, help="absolute tolerance of the solves")
+    p.add_argument("--profile", action="store_true",
+                   help="also 95 %% profile-likelihood intervals (JSON: profile_low, profile_high)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     p.add_argument("--out", metavar="DIR", default=None,
                    help="write params.toml, identification.json, and per record a figure and residuals CSV")

@@ -23,3 +23,27 @@ def test_rest_start_single_shooting_recovers_k_psi(standard_params):
     obj = json.loads(json.dumps(fit.to_json_dict(), allow_nan=False))
     assert obj["params"]["K_psi"] == pytest.approx(fit.estimates["K_psi"]) and "fitted" not in obj
     np.testing.assert_allclose(obj["correlation"], [[1.0]])
+
+
+@pytest.mark.slow  # 20 s: a two-key fit and its profiles
+def test_profile_likelihood_intervals_match_gauss_newton_on_a_near_linear_fit(standard_params):
+    # 0.15 s of record at 30 m/s with 1e-4 rad of noise pins K_psi and C_psi to a few standard errors of
+    # 1e-4 relative, where the model is linear in them: the profile interval must then be the
+    # Gauss-Newton one, estimate +- 1.96 se, to a small fraction of se (measured: within 0.1 se).
+    from shimmy_jax.cli._identify import _json
+
+    t, z, _ = synthetic_psi(30.0, 0.01, 0.15, 1000.0, 1e-4, seed=7)
+    rec = sj.Record(t=t, speed=30.0, channels={"psi": z}, name="V30")
+    start = standard_params.replace(K_psi=21500.0, C_psi=14.0).with_load_rule()
+    fit = sj.identify(rec, start, "K_psi,C_psi", initial="rest", method="single", noise={"psi": 1e-4},
+                      load_rule=True, profile=True)
+    assert fit.converged and not fit.warnings, fit.warnings
+    for key in fit.free:
+        se = fit.std_errors[key]
+        assert abs(fit.profile_low[key] - fit.ci95_low[key]) < 0.15 * se, key
+        assert abs(fit.profile_high[key] - fit.ci95_high[key]) < 0.15 * se, key
+        assert fit.profile_low[key] < fit.estimates[key] < fit.profile_high[key]
+    obj = _json(fit)
+    assert obj["profile_low"] == fit.profile_low and obj["profile_high"] == fit.profile_high
+    plain = sj.identify(rec, start, "K_psi", initial="rest", method="single", noise={"psi": 1e-4}, load_rule=True)
+    assert plain.profile_low is None and "profile_low" not in _json(plain)

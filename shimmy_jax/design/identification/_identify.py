@@ -22,6 +22,7 @@ optimum (`_statistics`), the last solve's own.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -33,6 +34,7 @@ from ..._jit import bucket
 from ...models._convention import model_and_params
 from ._kernel import Kernel
 from ._layout import POW2, build_layout
+from ._profile import profile_intervals
 from ._records import check_records
 from ._result import Identification
 from ._setup import (
@@ -153,7 +155,7 @@ def _check_args(records, params, free, model, initial, method, noise, window, lo
 def identify(records, params, free, *, model=None, initial: str = "estimate", noise=None,
              window: float | None = None, method: str = "multiple", load_rule: bool = False,
              rtol: float = 1e-8, atol: float = 1e-10, max_iterations: int = 200,
-             defect_weight: float = 1e3) -> Identification:
+             defect_weight: float = 1e3, profile: bool = False) -> Identification:
     """Fits the `free` parameters (and by default each record's initial state) to measured records.
 
     Args:
@@ -171,6 +173,8 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
         max_iterations: Levenberg-Marquardt step limit per stage (the two shooting stages stop at
             `STATE_STEPS` and `SHOOT_STEPS` steps if sooner).
         defect_weight: weight of the continuity defects (in state scales) in multiple shooting.
+        profile: also the 95 % profile-likelihood interval of every free key (`_profile`): a few
+            more solves of the last stage per key and end.
 
     Returns:
         `Identification`.
@@ -256,8 +260,15 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
             x, converged, k, r, J = least_squares(kernel, x, a, steps=max_iterations,
                                                   decrement_tol=FINAL_DECREMENT, max_steps=max_iterations)
             iterations += k
-    return _result(model, params, records, free, channels, noise, sigma, kernel, x, a, p0, log_mask,
-                   u_mask, observable, iterations, converged, method, window, start, r, J)
+    result = _result(model, params, records, free, channels, noise, sigma, kernel, x, a, p0, log_mask,
+                     u_mask, observable, iterations, converged, method, window, start, r, J)
+    if profile and result.converged:
+        values = [result.estimates[k] for k in free]
+        se = [result.std_errors[k] for k in free]
+        low, high, extra = profile_intervals(kernel, x, a, free, values, se, max_iterations)
+        result = dataclasses.replace(result, profile_low=low, profile_high=high,
+                                     warnings=result.warnings + tuple(extra), run_s=time.perf_counter() - start)
+    return result
 
 
 def _result(model, params, records, free, channels, noise, sigma, kernel, x, a, p0, log_mask, u_mask,

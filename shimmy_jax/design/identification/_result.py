@@ -37,6 +37,8 @@ class Identification(JsonResult):
         params: the fitted parameter set.
         fitted: {record: {channel: (times, model values)}} (not in the JSON).
         run_s: wall time, s.
+        profile_low, profile_high: {key: bound} of the 95 % profile-likelihood intervals (`profile=True`;
+            a bound is None where it was not found, with a warning); None when not asked for.
     """
 
     free: tuple[str, ...]
@@ -59,6 +61,8 @@ class Identification(JsonResult):
     params: Parameters
     fitted: dict
     run_s: float
+    profile_low: dict | None = None
+    profile_high: dict | None = None
 
     _JSON_SKIP = ("fitted",)
 
