@@ -47,3 +47,29 @@ def test_profile_likelihood_intervals_match_gauss_newton_on_a_near_linear_fit(st
     assert obj["profile_low"] == fit.profile_low and obj["profile_high"] == fit.profile_high
     plain = sj.identify(rec, start, "K_psi", initial="rest", method="single", noise={"psi": 1e-4}, load_rule=True)
     assert plain.profile_low is None and "profile_low" not in _json(plain)
+
+
+@pytest.mark.slow  # about a minute: 24 fits
+def test_intervals_cover_the_truth_over_repeated_noise_draws(standard_params):
+    # 24 noise draws on one exact record of the independent gear; K_psi and C_psi fitted with every
+    # observable initial state. For exact 95 % intervals the count of draws whose interval of one key
+    # holds the truth is binomial (24, 0.95): 18 or fewer has probability 0.1 %; and that key's
+    # standardised errors (estimate - truth) / se have an RMS whose 95 % range over 24 draws is
+    # 0.72-1.28 (chi-square, 24 degrees of freedom). Both catch intervals too narrow or too wide by
+    # a third. The seeds are fixed: the outcome is the same on every run.
+    t, _, exact = synthetic_psi(30.0, 0.01, 0.15, 1000.0, 1e-4, seed=0)
+    start = standard_params.replace(K_psi=21000.0, C_psi=14.0).with_load_rule()
+    held, z_scores = {"K_psi": 0, "C_psi": 0}, {"K_psi": [], "C_psi": []}
+    for seed in range(100, 124):
+        z = exact + np.random.default_rng(seed).normal(0.0, 1e-4, t.size)
+        rec = sj.Record(t=t, speed=30.0, channels={"psi": z}, name="V30")
+        fit = sj.identify(rec, start, "K_psi,C_psi", method="single", noise={"psi": 1e-4}, load_rule=True)
+        assert fit.converged, fit.summary()
+        for k, ok in fit.covers(TRUTH).items():
+            held[k] += ok
+            z_scores[k].append((fit.estimates[k] - TRUTH[k]) / fit.std_errors[k])
+    rms = {k: float(np.sqrt(np.mean(np.square(v)))) for k, v in z_scores.items()}
+    print(f"intervals holding the truth in 24 draws: {held}; RMS standardised errors {rms}")
+    for k in held:
+        assert held[k] >= 19, (k, held[k])
+        assert 0.72 <= rms[k] <= 1.28, (k, rms[k])
