@@ -4,7 +4,7 @@ Records of the standard shimmying case (Table 1 with K_psi = 20 kN m/rad, C_psi 
 M_s = 750 kg, F_z = M_s g) are made by `simulate` at rtol 1e-10 (the production solve, not the
 identification kernel), plus Gaussian noise, and fitted by `identify` from a start off in every free
 key. Quick: one record at 30 m/s, K_psi alone from 7.5 % off, the rest start, single shooting. Full:
-records at 20, 40 (inside the band) and 65 m/s (outside), K_psi, C_psi, sigma and c1 from 10 % off,
+records at 20, 40 (inside the band) and 65 m/s (outside), K_psi, C_psi, sigma and c1 from 15 % off,
 the staged multiple-shooting fit (single shooting alone is `benchmarks/bench_identify.py --single`).
 The tests (tests/design, tests/cli) fit records from an independent NumPy solver instead.
 """
@@ -45,7 +45,7 @@ def run(out: Path, quick: bool = False) -> StudyResult:
     else:
         records = [_record(sj, truth, V, p0, 0.3, 500.0, 2e-4, i + 1)
                    for i, (V, p0) in enumerate([(20.0, 0.01), (40.0, 0.01), (65.0, 0.02)])]
-        free, off = ("K_psi", "C_psi", "sigma", "c1"), {"K_psi": 1.1, "C_psi": 0.9, "sigma": 1.1, "c1": 0.9}
+        free, off = ("K_psi", "C_psi", "sigma", "c1"), {"K_psi": 1.15, "C_psi": 0.85, "sigma": 1.15, "c1": 0.85}
         # Single shooting alone from the same start is the benchmark's comparison (bench_identify.py --single
         # --duration 1.5): on records long enough to decide it, minutes more of the main job (docs/identification.md).
         cases = [("multiple", dict(method="multiple", rtol=1e-7, atol=1e-9))]
