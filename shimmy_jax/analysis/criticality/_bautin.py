@@ -127,17 +127,18 @@ def second_lyapunov_terms(f, y, A, omega, q, p) -> BautinTerms:
     return BautinTerms(g21.real / (2 * omega), g32.real / (12 * omega), g21, g32)
 
 
+def _terms_at(model, params, V, y_eq, A, omega, q) -> BautinTerms:
+    p = adjoint_vector(A, omega, q)
+    return second_lyapunov_terms(lambda y: model.rhs(0.0, y, params, V, _FLAT), y_eq, A, omega, q, p)
+
+
+_terms_jit = eqx.filter_jit(_terms_at)
+
+
 def bautin_core(model: GearModel, params: Parameters, V0, refine: bool = True) -> BautinTerms:
     """`second_lyapunov_terms` at the Hopf point nearest V0 (m/s) of straight running. Jittable."""
     h = refine_hopf(model, params, V0, refine=refine)
-    p = adjoint_vector(h.A, h.omega, h.q)
-    return second_lyapunov_terms(lambda y: model.rhs(0.0, y, params, h.speed, _FLAT), h.y_eq, h.A, h.omega, h.q, p)
-
-
-@eqx.filter_jit
-def _terms_jit(model, params, V, y_eq, A, omega, q):
-    p = adjoint_vector(A, omega, q)
-    return second_lyapunov_terms(lambda y: model.rhs(0.0, y, params, V, _FLAT), y_eq, A, omega, q, p)
+    return _terms_at(model, params, h.speed, h.y_eq, h.A, h.omega, h.q)
 
 
 def bautin_terms(model: GearModel, params: Parameters, V) -> BautinTerms:
