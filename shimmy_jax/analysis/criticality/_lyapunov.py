@@ -42,7 +42,7 @@ from ...models._params import Parameters
 from ...models._runway import FlatRunway
 from .._arguments import _check_params
 from ._hopf import adjoint_vector, jacobian_at, refine_hopf
-from ._multilinear import hopf_forms, second_derivative
+from ._multilinear import hopf_forms, second_derivatives
 
 __all__ = ["DEGENERATE_RTOL", "HopfPoint", "criticality_label", "first_lyapunov", "hopf_point",
            "lyapunov_at_crossings", "lyapunov_gradients", "lyapunov_terms"]
@@ -63,13 +63,15 @@ def lyapunov_terms(f, y, A, omega, q, p):
         A: the Jacobian there; omega > 0 (rad/s); q, p as in the module docstring.
     """
     n = y.shape[0]
-    qb = jnp.conj(q)
     b_qqb, b_qq, c_qqqb = hopf_forms(f, y, q)
     h11 = jnp.linalg.solve(A, b_qqb)  # real
     h20 = jnp.linalg.solve(2j * omega * jnp.eye(n) - A, b_qq)
+    # B(q, h11) (h11 is real) and B(conj q, h20) by multilinearity, in six real forms of one vmapped call.
+    a, b, c, d = q.real, q.imag, h20.real, h20.imag
+    r = second_derivatives(f, y, jnp.stack([a, b, a, b, a, b]), jnp.stack([h11, h11, c, d, d, c]))
     t_c = jnp.vdot(p, c_qqqb)
-    t_b1 = -2.0 * jnp.vdot(p, second_derivative(f, y, q, h11))
-    t_b2 = jnp.vdot(p, second_derivative(f, y, qb, h20))
+    t_b1 = -2.0 * jnp.vdot(p, r[0] + 1j * r[1])
+    t_b2 = jnp.vdot(p, (r[2] + r[3]) + 1j * (r[4] - r[5]))
     l1 = (t_c + t_b1 + t_b2).real / (2.0 * omega)
     scale = (jnp.abs(t_c) + jnp.abs(t_b1) + jnp.abs(t_b2)) / (2.0 * jnp.abs(omega))
     return l1, scale

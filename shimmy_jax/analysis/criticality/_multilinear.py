@@ -18,7 +18,7 @@ import itertools
 import jax
 import jax.numpy as jnp
 
-__all__ = ["hopf_forms", "nested_jvp", "second_derivative", "third_derivative"]
+__all__ = ["hopf_forms", "nested_jvp", "second_derivative", "second_derivatives", "third_derivative"]
 
 
 def nested_jvp(f, x, directions):
@@ -57,14 +57,30 @@ def third_derivative(f, x, u, v, w):
     return _complex_form(_c_real, f, x, (u, v, w))
 
 
+def second_derivatives(f, x, us, vs):
+    """B(us[i], vs[i]) for rows of real directions, shape (m, n) each: one nested `jax.jvp` under `jax.vmap`.
+
+    One traced copy of f serves every pair, so a kernel that needs many forms compiles the field's
+    second derivative once, not once per pair.
+    """
+    return jax.vmap(lambda u, v: _b_real(f, x, u, v))(us, vs)
+
+
+def _third_and_second(f, x, us, vs, ws):
+    """(C(us[i], vs[i], ws[i]), B(vs[i], ws[i])) in one vmapped nested jvp: B is the outer jvp's primal."""
+    return jax.vmap(lambda u, v, w: jax.jvp(lambda y: _b_real(f, y, v, w), (x,), (u,))[::-1])(us, vs, ws)
+
+
 def hopf_forms(f, x, q):
-    """(B(q, conj q), B(q, q), C(q, q, conj q)) with q = a + i b, by symmetry in 9 real forms, not 16:
+    """(B(q, conj q), B(q, q), C(q, q, conj q)) with q = a + i b, by symmetry in 7 real forms, not 16:
 
     B(q, conj q) = B(a, a) + B(b, b) (real), B(q, q) = B(a, a) - B(b, b) + 2 i B(a, b),
     C(q, q, conj q) = C(a, a, a) + C(a, b, b) + i (C(a, a, b) + C(b, b, b)).
+
+    All seven come from one vmapped nested jvp: the four C, whose primals are B(a, a), B(b, b),
+    B(a, b) and B(b, b) again.
     """
     a, b = q.real, q.imag
-    baa, bbb, bab = _b_real(f, x, a, a), _b_real(f, x, b, b), _b_real(f, x, a, b)
-    c = (_c_real(f, x, a, a, a) + _c_real(f, x, a, b, b)
-         + 1j * (_c_real(f, x, a, a, b) + _c_real(f, x, b, b, b)))
-    return baa + bbb, baa - bbb + 2j * bab, c
+    c, bs = _third_and_second(f, x, jnp.stack([a, a, a, b]), jnp.stack([a, b, a, b]), jnp.stack([a, b, b, b]))
+    baa, bbb, bab = bs[0], bs[1], bs[2]
+    return baa + bbb, baa - bbb + 2j * bab, c[0] + c[1] + 1j * (c[2] + c[3])
