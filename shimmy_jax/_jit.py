@@ -7,6 +7,12 @@ the shapes and dtypes of array leaves and the values of the other (static) leave
 the same cache for programs with a key of their own (the sweep's chunk programs, keyed by their
 lane layout and devices), and `structure` the key of a pytree's structure and leaf shapes.
 
+JAX's persistent compilation cache does not keep a program with a host callback (its key holds the
+callback's address), so a second run compiles such a program again. Diffrax checks its save times
+with `eqx.error_if`, which is a host callback when the times are traced; `checks_without_callbacks`
+traces a solve whose inputs are valid by construction with those checks as NaN substitutions
+instead, so that its program is kept.
+
 Compile time is user time, so a batched kernel sees only a few fixed batch sizes: `in_buckets`
 cuts a batch into pieces of a kernel's largest bucket and pads the last (or only) piece with
 copies of its last entry to the smallest bucket that holds it, so that a command compiles each
@@ -16,12 +22,13 @@ computed on its own (the kernels vmap over the batch), so padding changes no res
 
 from __future__ import annotations
 
+import contextlib
 import time
 
 import jax
 import numpy as np
 
-__all__ = ["bucket", "cached", "compiled_for", "in_buckets", "structure"]
+__all__ = ["bucket", "cached", "checks_without_callbacks", "compiled_for", "in_buckets", "structure"]
 
 _CACHE: dict = {}
 
@@ -71,6 +78,32 @@ def compiled_for(fn, *args, **kwargs):
     except TypeError:  # an unhashable static leaf: compile without caching
         key = None
     return cached(key, lambda: fn.lower(*args, **kwargs).compile())
+
+
+@contextlib.contextmanager
+def checks_without_callbacks():
+    """While tracing inside this block, equinox's runtime checks (`eqx.error_if`) substitute NaN for their
+    value when they fail instead of raising from a host callback (equinox's `EQX_ON_ERROR=nan`, for these
+    programs only; the process's own setting is restored on exit).
+
+    For solves whose checked inputs are valid by construction: diffrax's save-time checks ("saveat.ts must
+    be increasing", "... between t0 and t1") on save times built by shimmy_jax, in solves with
+    `throw=False` whose failures are read from the result code. The program then holds no host callback
+    and JAX's persistent cache keeps it (`tests/test_cacheable.py`). Equinox reads the setting at trace
+    time from a module attribute; where that attribute is missing (another equinox), nothing changes and
+    the checks stay callbacks.
+    """
+    import equinox._errors as eqx_errors
+
+    old = getattr(eqx_errors, "EQX_ON_ERROR", None)
+    if old is None:
+        yield
+        return
+    eqx_errors.EQX_ON_ERROR = "nan"
+    try:
+        yield
+    finally:
+        eqx_errors.EQX_ON_ERROR = old
 
 
 def bucket(n: int, sizes: tuple[int, ...]) -> int:

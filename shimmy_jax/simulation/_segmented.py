@@ -14,7 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from .. import _interrupts
-from .._jit import compiled_for
+from .._jit import checks_without_callbacks, compiled_for
 from ._solve import SolveOutput, _status_code
 
 
@@ -58,14 +58,15 @@ def _segment(model, params, V, runway, y0, ts, t1, carry, *, rtol, atol, max_ste
         t0, solver_state, controller_state, made_jump = carry
         extra = dict(dt0=controller_state[1] - t0, solver_state=solver_state,
                      controller_state=controller_state, made_jump=made_jump)
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(model.vector_field), diffrax.Dopri5(), t0=t0, t1=t1, y0=y0,
-        args=(params, V, runway),
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)],
-                              solver_state=True, controller_state=True, made_jump=True),
-        stepsize_controller=controller, max_steps=max_steps,
-        event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)), throw=False, **extra,
-    )
+    with checks_without_callbacks():  # `ts` is the padded grid of `_solve_segmented`: valid by construction
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(model.vector_field), diffrax.Dopri5(), t0=t0, t1=t1, y0=y0,
+            args=(params, V, runway),
+            saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)],
+                                  solver_state=True, controller_state=True, made_jump=True),
+            stepsize_controller=controller, max_steps=max_steps,
+            event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)), throw=False, **extra,
+        )
     t_end = sol.ts[1][-1]
     new_carry = (t_end, sol.solver_state, sol.controller_state, sol.made_jump)
     stats = sol.stats

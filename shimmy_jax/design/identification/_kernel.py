@@ -16,6 +16,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..._jit import checks_without_callbacks
 from ...models import GearModel
 from ...models._params import G_STANDARD
 from ...models._runway import FlatRunway
@@ -73,12 +74,15 @@ class Kernel(eqx.Module):
         def field(t, y, args):
             return self.model.vector_field(t, y, (args, jnp.interp(t, tv, vv), runway))
 
-        sol = diffrax.diffeqsolve(
-            diffrax.ODETerm(field), diffrax.Dopri5(), t0=t0, t1=t1, dt0=None, y0=y0, args=p,
-            saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-            stepsize_controller=diffrax.PIDController(rtol=tol[0], atol=tol[1]),
-            max_steps=self.max_steps, adjoint=diffrax.ForwardMode(), throw=False,
-            event=diffrax.Event(lambda t, y, args, **kw: self.model.out_of_bounds(y)))
+        # The windows' sample times come from records checked strictly increasing (`_records`), padded
+        # inside each window: valid by construction.
+        with checks_without_callbacks():
+            sol = diffrax.diffeqsolve(
+                diffrax.ODETerm(field), diffrax.Dopri5(), t0=t0, t1=t1, dt0=None, y0=y0, args=p,
+                saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+                stepsize_controller=diffrax.PIDController(rtol=tol[0], atol=tol[1]),
+                max_steps=self.max_steps, adjoint=diffrax.ForwardMode(), throw=False,
+                event=diffrax.Event(lambda t, y, args, **kw: self.model.out_of_bounds(y)))
         return sol.ys[0], sol.ys[1][-1]
 
     def _window(self, theta, y0, win, a):

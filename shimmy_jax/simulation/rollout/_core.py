@@ -21,6 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..._jit import checks_without_callbacks
 from ...models import GearModel
 from ...models._params import Parameters
 from ...models._runway import RoughRunway, Runway
@@ -103,7 +104,8 @@ def _lanes_solve(lanes, model, params, profile, runways, y0s, ts, rtol, atol, ma
         p = jax.tree_util.tree_map(lambda a: a[k], params)
         return rollout_core(model, p, pr, rw, y0s[i, k], ts, rtol=rtol, atol=atol, max_steps=max_steps)
 
-    return jax.vmap(lane)(lanes)
+    with checks_without_callbacks():  # `ts` is the rollout's save grid, increasing from 0 by construction
+        return jax.vmap(lane)(lanes)
 
 
 @eqx.filter_jit

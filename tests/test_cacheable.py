@@ -1,0 +1,94 @@
+"""The Diffrax programs of `simulate`, rollouts and identification hold no host callback.
+
+JAX's persistent compilation cache does not keep a program with a host callback, so a second run
+of a command would compile it again. Diffrax's checks of traced save times are `eqx.error_if`
+callbacks; `_jit.checks_without_callbacks` traces them as NaN substitutions where shimmy_jax builds
+the save times itself. Each kernel is lowered with the arguments a public call gave it, and its
+StableHLO is searched for callback custom calls; the same solve lowered without the block holds
+them (the search can fail).
+"""
+
+import diffrax
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import shimmy_jax as sj
+from shimmy_jax._jit import checks_without_callbacks
+
+
+def _callbacks(lowered) -> int:
+    return lowered.as_text().count("callback")
+
+
+class _Captured(Exception):
+    pass
+
+
+def _captured(monkeypatch, module, name):
+    """Replaces module.name by a wrapper that records the arguments of its first call and stops the caller
+    there (nothing is compiled or solved); returns the record."""
+    real = getattr(module, name)
+    seen = {"real": real}
+
+    def wrapper(*args, **kwargs):
+        seen["args"], seen["kwargs"] = args, kwargs
+        raise _Captured
+
+    monkeypatch.setattr(module, name, wrapper)
+    return seen
+
+
+def _solve_saving_on(ts):
+    return diffrax.diffeqsolve(diffrax.ODETerm(lambda t, y, a: -y), diffrax.Dopri5(), t0=0.0, t1=1.0, dt0=None,
+                               y0=jnp.ones(2), saveat=diffrax.SaveAt(ts=ts),
+                               stepsize_controller=diffrax.PIDController(rtol=1e-6, atol=1e-9), throw=False).ys
+
+
+def test_the_search_sees_diffrax_save_time_checks_and_the_block_removes_them():
+    # Two shapes: diffrax's own jit would reuse one trace for both.
+    ts5, ts6 = jnp.linspace(0.0, 1.0, 5), jnp.linspace(0.0, 1.0, 6)
+    assert _callbacks(jax.jit(_solve_saving_on).lower(ts5)) > 0
+
+    def quiet(ts):
+        with checks_without_callbacks():
+            return _solve_saving_on(ts)
+
+    assert _callbacks(jax.jit(quiet).lower(ts6)) == 0
+    np.testing.assert_array_equal(jax.jit(quiet)(ts6)[::5], jax.jit(_solve_saving_on)(ts5)[::4])
+
+
+def test_simulate_segment_has_no_callback(monkeypatch):
+    from shimmy_jax.simulation import _segmented
+
+    seen = _captured(monkeypatch, _segmented, "compiled_for")
+    with pytest.raises(_Captured):
+        sj.simulate(sj.NLG5Params.defaults(), 30.0, t_final=0.05, dt_save=1e-3,
+                    runway=sj.RoughRunway().realise(jax.random.PRNGKey(0)))
+    fn, *args = seen["args"]
+    assert _callbacks(fn.lower(*args, **seen["kwargs"])) == 0
+
+
+def test_rollout_lanes_have_no_callback(monkeypatch):
+    from shimmy_jax.simulation.rollout import _chunks
+
+    seen = _captured(monkeypatch, _chunks, "compiled_for")
+    with pytest.raises(_Captured):
+        sj.rollout(sj.NLG5Params.defaults(), sj.linear_speed(40.0, decel=200.0, v_end=20.0), dt_save=1e-3)
+    fn, *args = seen["args"]
+    assert fn is _chunks._lanes_solve
+    assert _callbacks(fn.lower(*args, **seen["kwargs"])) == 0
+
+
+def test_identification_program_has_no_callback(monkeypatch):
+    from shimmy_jax.design.identification import _solve
+
+    truth = sj.NLG5Params.defaults()
+    t = np.linspace(0.0, 0.03, 31)
+    record = sj.Record(t=t, speed=30.0, channels={"psi": 0.01 * np.cos(60.0 * t)})  # only its layout matters
+    seen = _captured(monkeypatch, _solve, "_lm")
+    with pytest.raises(_Captured):
+        sj.identify([record], truth.replace(K_psi=1.05 * truth.K_psi), ("K_psi",), initial="rest", method="single",
+                    max_iterations=3)
+    assert _callbacks(seen["real"].lower(*seen["args"], **seen["kwargs"])) == 0
