@@ -66,6 +66,27 @@ def test_maps_and_loci_compile_once_for_every_size():
     np.testing.assert_allclose(loci[0].eigenvalues[-1], loci[2].eigenvalues[-1], rtol=1e-12)
 
 
+def test_simulate_grids_up_to_the_save_bucket_share_one_program():
+    """Save grids of 7, 151 and 1001 points (an unusual atol, so nothing is cached yet): one compilation of
+    the segment program, and the padding changes no saved state (against the same grid padded to 256)."""
+    from shimmy_jax.simulation import _segmented
+
+    p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
+    kw = dict(atol=1.234e-10)
+    with _compile_log.record() as log:
+        runs = [sj.simulate(p, 30.0, t_final=0.15, n_save=n, **kw) for n in (7, 151, 1001)]
+    assert _compilations(log, "_segment") == 1, log.by_kernel()
+    assert [r.ys.shape[0] for r in runs] == [7, 151, 1001]
+    old = _segmented.SAVE_BUCKET
+    try:
+        _segmented.SAVE_BUCKET = 1
+        exact = sj.simulate(p, 30.0, t_final=0.15, n_save=151, **kw)
+    finally:
+        _segmented.SAVE_BUCKET = old
+    np.testing.assert_array_equal(exact.ys, runs[1].ys)
+    assert exact.num_steps == runs[1].num_steps
+
+
 def test_fused_sweeps_of_any_size_share_one_program():
     """Sweeps of 3 and 20 speeds on one device run in blocks of the backend's width: one compilation."""
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0, M_s=700.0).with_load_rule()

@@ -47,16 +47,24 @@ _ACCEPTED = ("KEY=uniform:LO:HI, KEY=normal:MEAN:STD, KEY=lognormal:MEDIAN:SIGMA
              "KEY=truncnormal:MEAN:STD:LO:HI, numbers in SI units, e.g. C_psi=uniform:10:20")
 
 
+_NDTRI = None
+
+
 def _ndtri(u):
-    import jax.scipy.special as jss
+    """The standard normal quantile of an array of u in (0, 1): JAX's, as one compiled program (op by op,
+    it compiled some fifty primitives on first use)."""
+    global _NDTRI
+    if _NDTRI is None:
+        import jax
+        import jax.scipy.special as jss
 
-    return np.asarray(jss.ndtri(np.asarray(u, np.float64)))
+        _NDTRI = jax.jit(jss.ndtri)
+    return np.asarray(_NDTRI(np.asarray(u, np.float64)))
 
 
-def _ndtr(x):
-    import jax.scipy.special as jss
-
-    return np.asarray(jss.ndtr(np.asarray(x, np.float64)))
+def _ndtr(x: float) -> float:
+    """The standard normal distribution function of one value, 0.5 erfc(-x / sqrt 2)."""
+    return 0.5 * math.erfc(-float(x) / math.sqrt(2.0))
 
 
 @dataclasses.dataclass(frozen=True)

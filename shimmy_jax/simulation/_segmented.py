@@ -17,6 +17,10 @@ from .. import _interrupts
 from .._jit import checks_without_callbacks, compiled_for
 from ._solve import SolveOutput, _status_code
 
+SAVE_BUCKET = 1024
+"""The segment program's save times are padded to a power of two of at least this many, so that runs
+with save grids of similar size share one compiled program (padding times equal the final time)."""
+
 
 class _ResumablePID(diffrax.AbstractAdaptiveStepSizeController):
     """A PID controller whose state also carries the proposed next step end.
@@ -81,6 +85,7 @@ def _solve_segmented(model, params, V, runway, y_init, grid, rtol, atol, max_ste
     """Runs `_segment` until the final time, a failure or `max_steps`; returns a `SolveOutput` (NumPy)
     and the compile time. Python regains control after every segment (interrupts are honoured)."""
     n = grid.size
+    width = max(SAVE_BUCKET, 1 << (n - 1).bit_length())
     t1 = float(grid[-1])
     ys = np.full((n, model.n_states), np.nan)
     y = jnp.asarray(y_init, jnp.float64)
@@ -90,8 +95,9 @@ def _solve_segmented(model, params, V, runway, y_init, grid, rtol, atol, max_ste
     kw = dict(rtol=jnp.asarray(rtol), atol=jnp.asarray(atol))
     while True:
         seg = int(min(segment_steps, max_steps - steps))
-        # The grid points not yet saved, padded with t1 so the shape (and the executable) never changes.
-        ts = np.concatenate([grid[done_saves:], np.full(done_saves, t1)])
+        # The grid points not yet saved, padded with t1 to `width` so the shape (and the executable) is the
+        # same for every segment and for every grid of up to `width` points.
+        ts = np.concatenate([grid[done_saves:], np.full(width - n + done_saves, t1)])
         args = (model, params, jnp.asarray(V), runway, y, jnp.asarray(ts), jnp.asarray(t1), carry)
         compiled, c = compiled_for(_segment_jit, *args, **kw, max_steps=seg)
         compile_s += c

@@ -7,6 +7,7 @@ argument (`free`, `noise`, `initial`, `records`, ...), the value and the accepte
 
 from __future__ import annotations
 
+import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -54,21 +55,30 @@ def check_noise(noise, channels: tuple[str, ...]) -> dict[str, float]:
     return out
 
 
+@eqx.filter_jit
+def _jacobians(model, params, V, shift, outputs: tuple[str, ...]):
+    """The right-hand side's Jacobian and the output channels' gradients near the equilibrium, one program."""
+    y = model.equilibrium(params, V) + shift
+    A = jax.jacfwd(lambda s: model.vector_field(0.0, s, (params, V, FlatRunway())))(y)
+    return A, [jax.jacfwd(lambda s, c=c: model.outputs(s[None], params)[c][0][0])(y) for c in outputs]
+
+
 def observable_states(model, params, channels: tuple[str, ...], V: float) -> np.ndarray:
     """Which states can change the measured channels (bool, per state): those from which a chain of
     nonzero entries of the right-hand side's Jacobian reaches a measured state or a state an output
     channel depends on. The rest (the bending angle under a psi record, say) cannot be fitted and
     keep their guess."""
     n = model.n_states
-    y = model.equilibrium(params, V) + 1e-3 * jnp.asarray(np.random.default_rng(0).standard_normal(n))
-    A = np.asarray(jax.jacfwd(lambda s: model.vector_field(0.0, s, (params, jnp.asarray(V), FlatRunway())))(y))
+    outputs = tuple(c for c in channels if c not in model.state_names)
+    A, gs = _jacobians(model, params, jnp.asarray(V, jnp.float64),
+                       jnp.asarray(1e-3 * np.random.default_rng(0).standard_normal(n)), outputs)
+    A = np.asarray(A)
     seen = np.zeros(n, bool)
     for c in channels:
         if c in model.state_names:
             seen[model.index(c)] = True
         else:
-            g = jax.jacfwd(lambda s, c=c: model.outputs(s[None], params)[c][0][0])(y)
-            seen |= np.asarray(g) != 0
+            seen |= np.asarray(gs[outputs.index(c)]) != 0
     while True:
         more = seen | np.any(A[seen] != 0, axis=0)
         if np.array_equal(more, seen):
