@@ -67,12 +67,13 @@ def test_maps_and_loci_compile_once_for_every_size():
 
 
 def test_simulate_grids_up_to_the_save_bucket_share_one_program():
-    """Save grids of 7, 151 and 1001 points (an unusual atol, so nothing is cached yet): one compilation of
+    """Save grids of 7, 151 and 1001 points (an unusual step limit, which is static in the segment program, so
+    nothing is cached yet): one compilation of
     the segment program, and the padding changes no saved state (against the same grid padded to 256)."""
     from shimmy_jax.simulation import _segmented
 
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
-    kw = dict(atol=1.234e-10)
+    kw = dict(max_steps=12_345)
     with _compile_log.record() as log:
         runs = [sj.simulate(p, 30.0, t_final=0.15, n_save=n, **kw) for n in (7, 151, 1001)]
     assert _compilations(log, "_segment") == 1, log.by_kernel()

@@ -14,6 +14,7 @@ def _cmd_reproduce(args) -> int:
     from tqdm import tqdm
 
     from .. import _compile_log, studies
+    from ..plot._base import background_saving
     from ..studies._report import write_report
 
     names = studies.available() if not args.only else [n.strip() for n in args.only.split(",") if n.strip()]
@@ -23,14 +24,17 @@ def _cmd_reproduce(args) -> int:
     results = []
     t0 = time.perf_counter()
     bar = tqdm(mods, desc="studies", unit="study", file=sys.stderr, disable=args.no_progress)
-    for mod in bar:
-        bar.set_postfix_str(mod.NAME)
-        with _compile_log.record() as log:
-            res = mod.run(out, quick=args.quick)
-        res.compile_seconds, res.compilations = log.seconds(), log.count()
-        results.append(res)
-        tqdm.write(f"{mod.NAME}: {res.seconds:.1f} s ({res.compile_seconds:.1f} s compiling), "
-                   f"{len(res.figures)} figures", file=sys.stderr)
+    # Each study's figures are drawn in a worker thread while the next study computes; every figure is
+    # written before the report (a study's wall time in the report is then its own work, without them).
+    with background_saving():
+        for mod in bar:
+            bar.set_postfix_str(mod.NAME)
+            with _compile_log.record() as log:
+                res = mod.run(out, quick=args.quick)
+            res.compile_seconds, res.compilations = log.seconds(), log.count()
+            results.append(res)
+            tqdm.write(f"{mod.NAME}: {res.seconds:.1f} s ({res.compile_seconds:.1f} s compiling), "
+                       f"{len(res.figures)} figures", file=sys.stderr)
     write_report(out, results, args.quick)
     print(f"reproduce: {len(results)} studies in {time.perf_counter() - t0:.1f} s; report: {out / 'report.md'}")
     return 0

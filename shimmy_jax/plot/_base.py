@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import concurrent.futures
+import contextlib
 from pathlib import Path
 
 import matplotlib
@@ -10,7 +12,9 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["plot_time_response", "save_figure"]
+__all__ = ["background_saving", "plot_time_response", "save_figure"]
+
+_WORKER: list = []  # the open `background_saving` blocks' (executor, futures), innermost last
 
 _LABELS = {
     "psi": r"torsion $\psi$",
@@ -31,9 +35,36 @@ def save_figure(fig, path: str | Path) -> Path:
     the figures without one.
     """
     path = Path(path)
-    fig.savefig(path, dpi=130, bbox_inches=None if fig.get_layout_engine() is not None else "tight")
-    plt.close(fig)
+    bbox = None if fig.get_layout_engine() is not None else "tight"
+    plt.close(fig)  # out of pyplot's registry now, in this thread: the figure itself stays drawable
+    if _WORKER:
+        pool, futures = _WORKER[-1]
+        futures.append(pool.submit(fig.savefig, path, dpi=130, bbox_inches=bbox))
+    else:
+        fig.savefig(path, dpi=130, bbox_inches=bbox)
     return path
+
+
+@contextlib.contextmanager
+def background_saving():
+    """Within this block `save_figure` draws and writes each figure in one worker thread while the caller
+    goes on; the block ends once every figure is written, raising the first failure.
+
+    Drawing a figure is Python and Agg work, and most of what a study does next (XLA compiling, programs
+    running) holds no Python lock, so on two cores the figures of one study are drawn while the next one
+    computes. One worker draws at a time (matplotlib's text and font caches are not shared between
+    threads); the caller only creates figures, which draws nothing.
+    """
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="shimmy-jax-figures")
+    futures: list = []
+    _WORKER.append((pool, futures))
+    try:
+        yield
+    finally:
+        _WORKER.remove((pool, futures))
+        pool.shutdown(wait=True)
+    for f in futures:
+        f.result()  # the first failure, if any, once all are done
 
 
 def plot_time_response(result, names=("psi", "delta", "x_t", "x_s", "alpha"), title: str | None = None):

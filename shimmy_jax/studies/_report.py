@@ -45,7 +45,8 @@ def write_report(out, results, quick: bool) -> str:
     lines += [f"| total | {sum(r.seconds for r in results):.1f} | {sum(r.compile_seconds for r in results):.1f} "
               f"| {sum(r.seconds - r.compile_seconds for r in results):.1f} | {sum(r.compilations for r in results)} |",
               "", "Compile is XLA's compilation of the study's kernels (a persistent-cache load on a second run); "
-              "run is the rest of its wall time: solving, tracing, figures and files."]
+              "run is the rest of its wall time: solving, tracing and files (`reproduce` draws a study's figures "
+              "in the background while the next study runs, so they are in neither column)."]
     lines.append("")
     for r in results:
         lines += [f"## {r.title}", "", r.markdown.strip(), ""]

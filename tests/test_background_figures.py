@@ -1,0 +1,35 @@
+"""`plot._base.background_saving`: `reproduce` draws each study's figures in a worker thread."""
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from shimmy_jax.plot._base import background_saving, plt, save_figure
+
+
+def _figure():
+    fig, ax = plt.subplots(constrained_layout=True)
+    ax.plot(np.sin(np.linspace(0.0, 6.0, 200)))
+    ax.set_xlabel(r"torsion $\psi$ [rad]")
+    return fig
+
+
+def _digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_figures_saved_in_the_background_are_the_same_files_and_all_written_at_the_end(tmp_path):
+    direct = save_figure(_figure(), tmp_path / "direct.png")
+    with background_saving():
+        paths = [save_figure(_figure(), tmp_path / f"bg{i}.png") for i in range(3)]
+        assert plt.get_fignums() == []  # out of pyplot's registry at once, drawn by the worker
+    assert [_digest(p) for p in paths] == [_digest(direct)] * 3
+
+
+def test_a_failed_save_is_raised_when_the_block_ends_and_the_others_are_written(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        with background_saving():
+            save_figure(_figure(), tmp_path / "missing-folder" / "a.png")
+            save_figure(_figure(), tmp_path / "b.png")
+    assert (tmp_path / "b.png").stat().st_size > 0
