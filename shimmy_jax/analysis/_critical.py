@@ -201,8 +201,13 @@ class CriticalSpeeds(JsonResult):
         l1, kinds = cache[0][index], cache[1][row]
         return [(None if np.isnan(l1[i]) else float(l1[i]), kinds[i]) for i in range(l1.size) if self.valid[index][i]]
 
-    def report(self, index=()) -> StabilityReport:
-        """The `StabilityReport` of one parameter set (`index` into the batch shape)."""
+    def report(self, index=(), *, lyapunov: bool = True) -> StabilityReport:
+        """The `StabilityReport` of one parameter set (`index` into the batch shape).
+
+        `lyapunov=False` leaves every crossing's `lyapunov_1` and `criticality` None: where only the
+        speeds, modes and bands are read, the first Lyapunov coefficients (one batched kernel per model,
+        compiled on first use) are not computed.
+        """
         index = tuple(np.atleast_1d(index)) if index != () else ()
         valid = self.valid[index]
         speeds = [float(v) for v in self.speeds[index][valid]]
@@ -213,7 +218,8 @@ class CriticalSpeeds(JsonResult):
             {"speed_mps": v, "mode": self.mode_names[int(m)],
              "direction": "unstable" if d > 0 else "stable", "frequency_hz": float(f),
              "lyapunov_1": l1, "criticality": kind}
-            for v, d, f, m, (l1, kind) in zip(speeds, dirs, freqs, mode, self._lyapunov(index))
+            for v, d, f, m, (l1, kind) in zip(speeds, dirs, freqs, mode,
+                                              self._lyapunov(index) if lyapunov else [(None, None)] * len(speeds))
         ]
         absc = self.grid_abscissa[index]
         v_min, v_max = float(self.grid[0]), float(self.grid[-1])

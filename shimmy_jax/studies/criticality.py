@@ -73,7 +73,8 @@ def _full(out, params, figures, findings, lines):
         lines.append(f"- thota7 {p['type'].replace('_', ' ')}: {p['speed_mps']:.8g} m/s, F_z = {p['y']:.8g} N, "
                      + ", ".join(f"{f:.5g}" for f in p["frequency_hz"]) + " Hz"
                      + (f", l2 = {p['lyapunov_2']:.5g}" if p["lyapunov_2"] is not None else ""))
-    at60 = critical_speeds(Thota7().Params.defaults().replace(F_z=60e3), 0.5, 90.0, model=Thota7()).report()
+    at60 = critical_speeds(Thota7().Params.defaults().replace(F_z=60e3), 0.5, 90.0,
+                           model=Thota7()).report(lyapunov=False)
     torsion = [c["speed_mps"] for c in at60.crossings if c["mode"] == "torsion"]
     findings["thota7_torsion_60kN"] = torsion
     lines.append("- thota7 at F_z = 60 kN: torsional shimmy from " + " to ".join(f"{v:.4g}" for v in torsion)

@@ -301,3 +301,14 @@ def test_crossings_carry_l1_and_criticality(standard_params, capsys):
     assert out["crossings"][0]["lyapunov_1"] == pytest.approx(report.crossings[0]["lyapunov_1"], rel=1e-9)
     assert set(out["crossings"][0]) == {"speed_mps", "mode", "direction", "frequency_hz", "lyapunov_1",
                                         "criticality"}
+
+
+def test_report_without_lyapunov_has_the_same_crossings_and_no_l1(standard_params):
+    batch = sj.critical_speeds(standard_params, 0.5, 90.0)
+    plain, full = batch.report(lyapunov=False), batch.report()
+    assert [c["lyapunov_1"] for c in plain.crossings] == [None, None]
+    assert [c["criticality"] for c in plain.crossings] == [None, None]
+    drop = ("lyapunov_1", "criticality")
+    assert [{k: v for k, v in c.items() if k not in drop} for c in plain.crossings] == \
+        [{k: v for k, v in c.items() if k not in drop} for c in full.crossings]
+    assert plain.unstable_intervals_mps == full.unstable_intervals_mps

@@ -70,10 +70,10 @@ def _starts(model, params, key, ys, v_min, v_max) -> list:
     out = []
     for y in ys:
         p = params.replace(**{key: float(y)})
-        for cr in critical_speeds(p, v_min, v_max, model=model).report().crossings:
+        for cr in critical_speeds(p, v_min, v_max, model=model).report(lyapunov=False).crossings:
             if cr["frequency_hz"] <= 0:
                 continue
-            h = refine_hopf_jit(model, p, jnp.asarray(cr["speed_mps"]))
+            h = refine_hopf_jit(model, p, jnp.asarray(cr["speed_mps"], jnp.float64))  # as `bautin_terms`: one program
             q = np.asarray(h.q)
             u = np.concatenate([[float(h.speed), float(y), float(h.omega)], q.real, q.imag])
             out.append((u, q))
