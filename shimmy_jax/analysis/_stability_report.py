@@ -23,7 +23,8 @@ class StabilityReport:
             unstable above; "stable": the reverse), `frequency_hz` (0 for a real
             eigenvalue, a divergence rather than a Hopf crossing), `lyapunov_1` (the first
             Lyapunov coefficient there, `first_lyapunov`) and `criticality` ("supercritical",
-            "subcritical" or "degenerate"; both None for a divergence or a failed solve).
+            "subcritical" or "degenerate"; both None for a divergence, a failed solve, or a report
+            made with `lyapunov=False`).
         unstable_intervals_mps: [lo, hi] pairs where some eigenvalue has a positive
             real part; an interval still unstable at v_max ends at v_max.
         max_real_part: the largest real part of any eigenvalue on the search grid, 1/s.
