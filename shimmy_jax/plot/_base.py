@@ -32,7 +32,8 @@ def save_figure(fig, path: str | Path) -> Path:
     A figure with a layout engine (constrained layout: every figure of the package but three) already
     fits its labels inside the canvas, so it is saved as laid out; `bbox_inches="tight"`, which
     draws the whole figure a second time to measure it (a sixth of the saving time), is kept for
-    the figures without one.
+    the figures without one. Inside `background_saving` the figure is written by its worker thread
+    and the file exists once the block has ended.
     """
     path = Path(path)
     bbox = None if fig.get_layout_engine() is not None else "tight"
