@@ -31,6 +31,7 @@ import numpy as np
 __all__ = ["bucket", "cached", "checks_without_callbacks", "compiled_for", "in_buckets", "structure"]
 
 _CACHE: dict = {}
+_NAN_CHECKS = None  # `checks_without_callbacks`' own jitted copy of equinox's check
 
 
 def _key(fn, args, kwargs):
@@ -93,17 +94,28 @@ def checks_without_callbacks():
     time from a module attribute; where that attribute is missing (another equinox), nothing changes and
     the checks stay callbacks.
     """
+    global _NAN_CHECKS
+    import equinox as eqx
     import equinox._errors as eqx_errors
 
-    old = getattr(eqx_errors, "EQX_ON_ERROR", None)
-    if old is None:
+    old = getattr(eqx_errors, "EQX_ON_ERROR", None), getattr(eqx_errors, "branched_error_if_impl_jit", None)
+    impl = getattr(eqx_errors, "branched_error_if_impl", None)
+    if None in old or impl is None:
         yield
         return
-    eqx_errors.EQX_ON_ERROR = "nan"
+    # Equinox traces each check in one jitted function of its own and keeps the trace per argument shapes;
+    # the mode is read inside it. A jitted copy of that function for this block alone keeps the NaN traces
+    # apart from the process's other checks (a `solve` of the user's with the same save-time shapes).
+    if _NAN_CHECKS is None:
+        def nan_checks(*args, **kwargs):  # a function of its own: equinox keys its traces on the function
+            return impl(*args, **kwargs)
+
+        _NAN_CHECKS = eqx.filter_jit(nan_checks)
+    eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit = "nan", _NAN_CHECKS
     try:
         yield
     finally:
-        eqx_errors.EQX_ON_ERROR = old
+        eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit = old
 
 
 def bucket(n: int, sizes: tuple[int, ...]) -> int:

@@ -46,17 +46,23 @@ def _solve_saving_on(ts):
                                stepsize_controller=diffrax.PIDController(rtol=1e-6, atol=1e-9), throw=False).ys
 
 
-def test_the_search_sees_diffrax_save_time_checks_and_the_block_removes_them():
-    # Two shapes: diffrax's own jit would reuse one trace for both.
-    ts5, ts6 = jnp.linspace(0.0, 1.0, 5), jnp.linspace(0.0, 1.0, 6)
-    assert _callbacks(jax.jit(_solve_saving_on).lower(ts5)) > 0
+def test_the_search_sees_diffrax_save_time_checks_and_the_block_removes_them_for_its_traces_only():
+    """The block's traces and the process's other checks of the same shapes never share a trace: before,
+    inside and after the block, the same solve with save times of the same shape."""
+    ts = jnp.linspace(0.0, 1.0, 7)
 
     def quiet(ts):
         with checks_without_callbacks():
             return _solve_saving_on(ts)
 
-    assert _callbacks(jax.jit(quiet).lower(ts6)) == 0
-    np.testing.assert_array_equal(jax.jit(quiet)(ts6)[::5], jax.jit(_solve_saving_on)(ts5)[::4])
+    assert _callbacks(jax.jit(_solve_saving_on).lower(ts)) > 0
+    assert _callbacks(jax.jit(quiet).lower(ts)) == 0
+    assert _callbacks(jax.jit(_solve_saving_on).lower(ts)) > 0
+    np.testing.assert_array_equal(jax.jit(quiet)(ts), jax.jit(_solve_saving_on)(ts))
+    with pytest.raises(Exception, match="saveat.ts must"):  # the user's own checks still raise
+        jax.block_until_ready(jax.jit(_solve_saving_on)(ts[::-1]))
+    # Inside the block a failed check makes the save times NaN: nothing is saved, no error is raised.
+    assert not np.any(np.isfinite(jax.jit(quiet)(ts[::-1])))
 
 
 def test_simulate_segment_has_no_callback(monkeypatch):
