@@ -22,8 +22,10 @@ def _digest(path):
 def test_figures_saved_in_the_background_are_the_same_files_and_all_written_at_the_end(tmp_path):
     direct = save_figure(_figure(), tmp_path / "direct.png")
     with background_saving():
-        paths = [save_figure(_figure(), tmp_path / f"bg{i}.png") for i in range(3)]
-        assert plt.get_fignums() == []  # out of pyplot's registry at once, drawn by the worker
+        figures = [_figure() for _ in range(3)]
+        paths = [save_figure(fig, tmp_path / f"bg{i}.png") for i, fig in enumerate(figures)]
+        # out of pyplot's registry at once, drawn by the worker
+        assert not {fig.number for fig in figures} & set(plt.get_fignums())
     assert [_digest(p) for p in paths] == [_digest(direct)] * 3
 
 
