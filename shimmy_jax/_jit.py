@@ -23,6 +23,7 @@ computed on its own (the kernels vmap over the batch), so padding changes no res
 from __future__ import annotations
 
 import contextlib
+import threading
 import time
 
 import jax
@@ -31,7 +32,6 @@ import numpy as np
 __all__ = ["bucket", "cached", "checks_without_callbacks", "compiled_for", "in_buckets", "structure"]
 
 _CACHE: dict = {}
-_NAN_CHECKS = None  # `checks_without_callbacks`' own jitted copy of equinox's check
 
 
 def _key(fn, args, kwargs):
@@ -81,41 +81,69 @@ def compiled_for(fn, *args, **kwargs):
     return cached(key, lambda: fn.lower(*args, **kwargs).compile())
 
 
-@contextlib.contextmanager
-def checks_without_callbacks():
-    """While tracing inside this block, equinox's runtime checks (`eqx.error_if`) substitute NaN for their
-    value when they fail instead of raising from a host callback (equinox's `EQX_ON_ERROR=nan`, for these
-    programs only; the process's own setting is restored on exit).
+class _Checks(threading.local):
+    depth = 0  # open `checks_without_callbacks` blocks in this thread
 
-    For solves whose checked inputs are valid by construction: diffrax's save-time checks ("saveat.ts must
-    be increasing", "... between t0 and t1") on save times built by shimmy_jax, in solves with
-    `throw=False` whose failures are read from the result code. The program then holds no host callback
-    and JAX's persistent cache keeps it (`tests/test_cacheable.py`). Equinox reads the setting at trace
-    time from a module attribute; where that attribute is missing (another equinox), nothing changes and
-    the checks stay callbacks.
-    """
-    global _NAN_CHECKS
+
+_CHECKS = _Checks()
+_DISPATCH = None  # (equinox's own jitted check, ours), once installed
+
+
+def _install_dispatch():
+    """Puts a dispatching check in place of equinox's jitted one, once per process: in a thread with an open
+    block it calls a jitted copy of equinox's check of its own with `on_error="nan"`, elsewhere equinox's.
+    Returns False where equinox's layout is not the expected one (nothing installed)."""
+    global _DISPATCH
+    if _DISPATCH is not None:
+        return True
     import equinox as eqx
     import equinox._errors as eqx_errors
 
-    old = getattr(eqx_errors, "EQX_ON_ERROR", None), getattr(eqx_errors, "branched_error_if_impl_jit", None)
+    original = getattr(eqx_errors, "branched_error_if_impl_jit", None)
     impl = getattr(eqx_errors, "branched_error_if_impl", None)
-    if None in old or impl is None:
+    if original is None or impl is None:
+        return False
+
+    def nan_checks(*args, **kwargs):  # a function of its own: equinox keys its traces on the function
+        return impl(*args, **kwargs)
+
+    ours = eqx.filter_jit(nan_checks)
+
+    def dispatch(x, pred, index, msgs, *, on_error):
+        if _CHECKS.depth > 0:
+            return ours(x, pred, index, msgs, on_error="nan" if on_error == "default" else on_error)
+        return original(x, pred, index, msgs, on_error=on_error)
+
+    eqx_errors.branched_error_if_impl_jit = dispatch
+    _DISPATCH = (original, ours)
+    return True
+
+
+@contextlib.contextmanager
+def checks_without_callbacks():
+    """While tracing inside this block (in this thread), equinox's runtime checks (`eqx.error_if`) substitute
+    NaN for their value when they fail instead of raising from a host callback (`on_error="nan"`).
+
+    For solves whose checked inputs are valid by construction, with `throw=False` and their failures read
+    from the result code: diffrax's save-time checks ("saveat.ts must be increasing", "... between t0 and
+    t1") on save times built by shimmy_jax, and the sign check of a resumed segment's `dt0`. The program
+    then holds no host callback and JAX's persistent cache keeps it (`tests/test_cacheable.py`).
+
+    The NaN checks are traced by a jitted copy of equinox's check of their own, so they never share a
+    trace with a check outside the block (equinox keeps one per argument shapes), and other threads and
+    code outside the block keep equinox's checks as they are. A reverse-mode pass traced after the block
+    has its callbacks back (it is then not cached; no shimmy_jax solve in a block is differentiated in
+    reverse mode). Where equinox's module layout is not the expected one, nothing changes and the checks
+    stay callbacks.
+    """
+    if not _install_dispatch():
         yield
         return
-    # Equinox traces each check in one jitted function of its own and keeps the trace per argument shapes;
-    # the mode is read inside it. A jitted copy of that function for this block alone keeps the NaN traces
-    # apart from the process's other checks (a `solve` of the user's with the same save-time shapes).
-    if _NAN_CHECKS is None:
-        def nan_checks(*args, **kwargs):  # a function of its own: equinox keys its traces on the function
-            return impl(*args, **kwargs)
-
-        _NAN_CHECKS = eqx.filter_jit(nan_checks)
-    eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit = "nan", _NAN_CHECKS
+    _CHECKS.depth += 1
     try:
         yield
     finally:
-        eqx_errors.EQX_ON_ERROR, eqx_errors.branched_error_if_impl_jit = old
+        _CHECKS.depth -= 1
 
 
 def bucket(n: int, sizes: tuple[int, ...]) -> int:

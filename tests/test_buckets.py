@@ -67,21 +67,21 @@ def test_maps_and_loci_compile_once_for_every_size():
 
 
 def test_simulate_grids_up_to_the_save_bucket_share_one_program():
-    """Save grids of 7, 151 and 1001 points (an unusual step limit, which is static in the segment program, so
+    """Save grids of 7, 256 and 1001 points (an unusual step limit, which is static in the segment program, so
     nothing is cached yet): one compilation of
-    the segment program, and the padding changes no saved state (against the same grid padded to 256)."""
+    the segment program, and the padding changes no saved state (against the same 256 points unpadded)."""
     from shimmy_jax.simulation import _segmented
 
     p = sj.NLG5Params.defaults().replace(K_psi=20000.0, C_psi=15.0).with_load_rule()
     kw = dict(max_steps=12_345)
     with _compile_log.record() as log:
-        runs = [sj.simulate(p, 30.0, t_final=0.15, n_save=n, **kw) for n in (7, 151, 1001)]
+        runs = [sj.simulate(p, 30.0, t_final=0.15, n_save=n, **kw) for n in (7, 256, 1001)]
     assert _compilations(log, "_segment") == 1, log.by_kernel()
-    assert [r.ys.shape[0] for r in runs] == [7, 151, 1001]
+    assert [r.ys.shape[0] for r in runs] == [7, 256, 1001]
     old = _segmented.SAVE_BUCKET
     try:
         _segmented.SAVE_BUCKET = 1
-        exact = sj.simulate(p, 30.0, t_final=0.15, n_save=151, **kw)
+        exact = sj.simulate(p, 30.0, t_final=0.15, n_save=256, **kw)  # no padding at all
     finally:
         _segmented.SAVE_BUCKET = old
     np.testing.assert_array_equal(exact.ys, runs[1].ys)

@@ -8,6 +8,8 @@ StableHLO is searched for callback custom calls; the same solve lowered without 
 them (the search can fail).
 """
 
+import concurrent.futures
+
 import diffrax
 import jax
 import jax.numpy as jnp
@@ -46,23 +48,31 @@ def _solve_saving_on(ts):
                                stepsize_controller=diffrax.PIDController(rtol=1e-6, atol=1e-9), throw=False).ys
 
 
-def test_the_search_sees_diffrax_save_time_checks_and_the_block_removes_them_for_its_traces_only():
-    """The block's traces and the process's other checks of the same shapes never share a trace: before,
-    inside and after the block, the same solve with save times of the same shape."""
-    ts = jnp.linspace(0.0, 1.0, 7)
+def test_the_block_removes_the_checks_callbacks_for_its_own_traces_only():
+    """Inside the block first, with save times of a shape no other test uses, then the same solve outside
+    it: the block's NaN checks never become the trace of a check outside the block (a user's `solve`
+    keeps raising), and the search does find the callbacks there."""
+    ts = jnp.linspace(0.0, 1.0, 9)
 
     def quiet(ts):
         with checks_without_callbacks():
             return _solve_saving_on(ts)
 
-    assert _callbacks(jax.jit(_solve_saving_on).lower(ts)) > 0
     assert _callbacks(jax.jit(quiet).lower(ts)) == 0
     assert _callbacks(jax.jit(_solve_saving_on).lower(ts)) > 0
     np.testing.assert_array_equal(jax.jit(quiet)(ts), jax.jit(_solve_saving_on)(ts))
-    with pytest.raises(Exception, match="saveat.ts must"):  # the user's own checks still raise
+    with pytest.raises(Exception, match="saveat.ts must"):
         jax.block_until_ready(jax.jit(_solve_saving_on)(ts[::-1]))
     # Inside the block a failed check makes the save times NaN: nothing is saved, no error is raised.
     assert not np.any(np.isfinite(jax.jit(quiet)(ts[::-1])))
+
+
+def test_other_threads_keep_their_checks_while_a_block_is_open():
+    ts = jnp.linspace(0.0, 1.0, 11)
+    with checks_without_callbacks(), concurrent.futures.ThreadPoolExecutor(1) as pool:
+        elsewhere = pool.submit(lambda: _callbacks(jax.jit(_solve_saving_on).lower(ts))).result()
+        here = _callbacks(jax.jit(_solve_saving_on).lower(ts[:10]))
+    assert elsewhere > 0 and here == 0
 
 
 def test_simulate_segment_has_no_callback(monkeypatch):

@@ -26,8 +26,9 @@ def _cmd_reproduce(args) -> int:
     bar = tqdm(mods, desc="studies", unit="study", file=sys.stderr, disable=args.no_progress)
     # Each study's figures are drawn in a worker thread while the next study computes; every figure is
     # written before the report (a study's wall time in the report is then its own work, without them).
-    with background_saving():
+    with background_saving() as figures_written:
         for mod in bar:
+            figures_written()  # a failed figure of an earlier study stops the run here, not at the end
             bar.set_postfix_str(mod.NAME)
             with _compile_log.record() as log:
                 res = mod.run(out, quick=args.quick)

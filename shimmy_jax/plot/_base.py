@@ -29,11 +29,11 @@ _LABELS = {
 def save_figure(fig, path: str | Path) -> Path:
     """Writes `fig` as a PNG (130 dpi) and closes it.
 
-    A figure with a layout engine (constrained layout: every figure of the package but three) already
-    fits its labels inside the canvas, so it is saved as laid out; `bbox_inches="tight"`, which
-    draws the whole figure a second time to measure it (a sixth of the saving time), is kept for
-    the figures without one. Inside `background_saving` the figure is written by its worker thread
-    and the file exists once the block has ended.
+    A figure with a layout engine (every figure of the package: constrained or tight layout, applied
+    when it is drawn) already fits its labels inside the canvas, so it is saved as laid out;
+    `bbox_inches="tight"`, which draws the whole figure a second time to measure it (a sixth of the
+    saving time), is kept for a figure without one. Inside `background_saving` the figure is written
+    by its worker thread and the file exists once the block has ended.
     """
     path = Path(path)
     bbox = None if fig.get_layout_engine() is not None else "tight"
@@ -49,7 +49,9 @@ def save_figure(fig, path: str | Path) -> Path:
 @contextlib.contextmanager
 def background_saving():
     """Within this block `save_figure` draws and writes each figure in one worker thread while the caller
-    goes on; the block ends once every figure is written, raising the first failure.
+    goes on; the block ends once every figure is written, raising the first failure. It yields a
+    function that raises the first failure among the figures written so far (for a caller that checks
+    between pieces of work rather than at the end).
 
     Drawing a figure is Python and Agg work, and most of what a study does next (XLA compiling, programs
     running) holds no Python lock, so on two cores the figures of one study are drawn while the next one
@@ -59,8 +61,14 @@ def background_saving():
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="shimmy-jax-figures")
     futures: list = []
     _WORKER.append((pool, futures))
+
+    def check():
+        for f in futures:
+            if f.done() and f.exception() is not None:
+                raise f.exception()
+
     try:
-        yield
+        yield check
     finally:
         _WORKER.remove((pool, futures))
         pool.shutdown(wait=True)

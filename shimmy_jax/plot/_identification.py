@@ -17,7 +17,8 @@ def plot_record_fit(record, fitted: dict, title: str | None = None):
     import matplotlib.pyplot as plt
 
     names = list(fitted)
-    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names)), squeeze=False, sharex=True)
+    fig, axes = plt.subplots(len(names), 1, figsize=(8, 2.6 * len(names)), squeeze=False, sharex=True,
+                             layout="tight")
     for ax, name in zip(axes[:, 0], names):
         t, z = record.channel(name)
         ax.plot(t, z, ".", ms=2, color="0.5", label="measured")
@@ -27,5 +28,4 @@ def plot_record_fit(record, fitted: dict, title: str | None = None):
     axes[-1, 0].set_xlabel("t [s]")
     if title:
         fig.suptitle(title)
-    fig.tight_layout()
     return fig

@@ -22,7 +22,7 @@ def plot_sensitivity(keys, amp_norm, crit_norm, crit_speeds, speed_mps, amplitud
         top: number of largest bars shown per panel.
     """
     n_panels = 1 + (1 if len(crit_speeds) else 0)
-    fig, axes = plt.subplots(1, n_panels, figsize=(6.5 * n_panels, 5.5), squeeze=False)
+    fig, axes = plt.subplots(1, n_panels, figsize=(6.5 * n_panels, 5.5), squeeze=False, layout="tight")
     ax = axes[0, 0]
     order = np.argsort(-np.abs(amp_norm))[:top][::-1]
     ax.barh([keys[i] for i in order], np.asarray(amp_norm)[order], color="C0")
@@ -47,7 +47,6 @@ def plot_sensitivity(keys, amp_norm, crit_norm, crit_speeds, speed_mps, amplitud
         ax.set_title("critical (Hopf) speeds")
         ax.legend(fontsize=8)
         ax.grid(axis="x", alpha=0.3)
-    fig.tight_layout()
     return fig
 
 
@@ -60,7 +59,7 @@ def plot_tuning(result, speeds, abscissa_before, abscissa_after, loads):
         abscissa_before, abscissa_after: largest real part, 1/s, shape (n, n_loads).
         loads: loads of the columns, N.
     """
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.6))
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.6), layout="tight")
     it = [e["iteration"] for e in result.log]
     ax = axes[0]
     ax.plot(it, [e["C_psi"] for e in result.log], label=r"$C_\psi$ (optax)")
@@ -96,13 +95,12 @@ def plot_tuning(result, speeds, abscissa_before, abscissa_after, loads):
     ax.set_title(f"straight running, F_z = {lo:.5g}" + (f"-{hi:.5g} N" if hi > lo else " N"))
     ax.legend()
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return fig
 
 
 def plot_robust(result):
     """Amplitude versus speed before and after a robust minimisation (`RobustResult`)."""
-    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6))
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.6), layout="tight")
     ax = axes[0]
     v = result.speeds_mps
     for label, amp, c in (("before", result.amplitude_before, "C3"), ("after", result.amplitude_after, "C2")):
@@ -120,5 +118,4 @@ def plot_robust(result):
     ax.set_ylabel("expected peak amplitude [rad]")
     ax.set_title("optax convergence")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
     return fig

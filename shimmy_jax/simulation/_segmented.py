@@ -19,7 +19,14 @@ from ._solve import SolveOutput, _status_code
 
 SAVE_BUCKET = 1024
 """The segment program's save times are padded to a power of two of at least this many, so that runs
-with save grids of similar size share one compiled program (padding times equal the final time)."""
+with save grids of similar size share one compiled program (padding times equal the final time).
+Above 2^16 points the padding is to a multiple of 2^12 (at most 6 % more memory than the grid)."""
+
+
+def _save_width(n: int) -> int:
+    if n > 1 << 16:
+        return -(-n // 4096) * 4096
+    return max(SAVE_BUCKET, 1 << (n - 1).bit_length())
 
 
 class _ResumablePID(diffrax.AbstractAdaptiveStepSizeController):
@@ -85,7 +92,7 @@ def _solve_segmented(model, params, V, runway, y_init, grid, rtol, atol, max_ste
     """Runs `_segment` until the final time, a failure or `max_steps`; returns a `SolveOutput` (NumPy)
     and the compile time. Python regains control after every segment (interrupts are honoured)."""
     n = grid.size
-    width = max(SAVE_BUCKET, 1 << (n - 1).bit_length())
+    width = _save_width(n)
     t1 = float(grid[-1])
     ys = np.full((n, model.n_states), np.nan)
     y = jnp.asarray(y_init, jnp.float64)

@@ -61,16 +61,22 @@ def rollout_core(model: GearModel, params: Parameters, profile: SpeedProfile, ru
                  rtol, atol, max_steps: int, adjoint=None):
     """One run along `profile` from `ts[0]` to `ts[-1]`, saving on `ts`. Jittable and differentiable.
 
+    `ts` must be increasing: diffrax's check of it is traced without a host callback
+    (`_jit.checks_without_callbacks`), as every caller passes a rollout's own save grid.
+
     Returns:
         (ys (n_save, n_states), NaN past a failure; t_end, s; status code (`STATUS_NAMES`); steps).
     """
-    sol = diffrax.diffeqsolve(
-        diffrax.ODETerm(_Field(model)), diffrax.Dopri5(), t0=ts[0], t1=ts[-1], dt0=None,
-        y0=jnp.asarray(y0, jnp.float64), args=(params, profile, runway),
-        saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
-        stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
-        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
-        event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)), throw=False)
+    # Every caller (`_lanes_solve`, the rollout tuning) passes the rollout's own save grid, increasing
+    # from 0: valid by construction.
+    with checks_without_callbacks():
+        sol = diffrax.diffeqsolve(
+            diffrax.ODETerm(_Field(model)), diffrax.Dopri5(), t0=ts[0], t1=ts[-1], dt0=None,
+            y0=jnp.asarray(y0, jnp.float64), args=(params, profile, runway),
+            saveat=diffrax.SaveAt(subs=[diffrax.SubSaveAt(ts=ts), diffrax.SubSaveAt(t1=True)]),
+            stepsize_controller=diffrax.PIDController(rtol=rtol, atol=atol), max_steps=max_steps,
+            adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+            event=diffrax.Event(lambda t, y, args, **kw: model.out_of_bounds(y)), throw=False)
     ys = sol.ys[0]
     t_end = sol.ts[1][-1]
     status = _status_code(sol.result, jnp.where((ts <= t_end)[:, None], ys, 0.0))
@@ -104,8 +110,7 @@ def _lanes_solve(lanes, model, params, profile, runways, y0s, ts, rtol, atol, ma
         p = jax.tree_util.tree_map(lambda a: a[k], params)
         return rollout_core(model, p, pr, rw, y0s[i, k], ts, rtol=rtol, atol=atol, max_steps=max_steps)
 
-    with checks_without_callbacks():  # `ts` is the rollout's save grid, increasing from 0 by construction
-        return jax.vmap(lane)(lanes)
+    return jax.vmap(lane)(lanes)
 
 
 @eqx.filter_jit
