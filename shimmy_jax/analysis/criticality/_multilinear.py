@@ -8,17 +8,16 @@ For a real vector field f at a point x,
 are symmetric and multilinear. Each is a `jax.jvp` of a `jax.jvp` (of a `jax.jvp`): exact to round-off,
 no hand-written derivatives. Complex arguments (eigenvectors) are expanded by multilinearity into
 real and imaginary parts, `B(a + i b, c + i d) = B(a, c) - B(b, d) + i (B(a, d) + B(b, c))`, so the
-model's vector field is only ever evaluated on real states (it may compare and branch on them).
+model's vector field is only ever evaluated on real states (it may compare and branch on them); the
+real forms a kernel needs are taken in one vmapped call (`second_derivatives`, `hopf_forms`).
 """
 
 from __future__ import annotations
 
-import itertools
-
 import jax
 import jax.numpy as jnp
 
-__all__ = ["hopf_forms", "nested_jvp", "second_derivative", "second_derivatives", "third_derivative"]
+__all__ = ["hopf_forms", "nested_jvp", "second_derivatives"]
 
 
 def nested_jvp(f, x, directions):
@@ -28,47 +27,18 @@ def nested_jvp(f, x, directions):
     return jax.jvp(lambda y: nested_jvp(f, y, directions[1:]), (x,), (directions[0],))[1]
 
 
-def _b_real(f, x, u, v):
-    return jax.jvp(lambda y: jax.jvp(f, (y,), (v,))[1], (x,), (u,))[1]
-
-
-def _c_real(f, x, u, v, w):
-    return jax.jvp(lambda y: _b_real(f, y, v, w), (x,), (u,))[1]
-
-
-def _complex_form(form, f, x, vectors):
-    """The multilinear `form` at complex `vectors`, summed over their real and imaginary parts (a real
-    argument contributes its real part only)."""
-    total = jnp.zeros(x.shape, jnp.complex128)
-    choices = [(0, 1) if jnp.iscomplexobj(v) else (0,) for v in vectors]
-    for parts in itertools.product(*choices):
-        args = [v.imag if k else v.real for v, k in zip(vectors, parts)]
-        total = total + (1j ** sum(parts)) * form(f, x, *args)
-    return total
-
-
-def second_derivative(f, x, u, v):
-    """B(u, v) of f at x (complex u, v allowed; the result is complex)."""
-    return _complex_form(_b_real, f, x, (u, v))
-
-
-def third_derivative(f, x, u, v, w):
-    """C(u, v, w) of f at x (complex arguments allowed; the result is complex)."""
-    return _complex_form(_c_real, f, x, (u, v, w))
-
-
 def second_derivatives(f, x, us, vs):
     """B(us[i], vs[i]) for rows of real directions, shape (m, n) each: one nested `jax.jvp` under `jax.vmap`.
 
     One traced copy of f serves every pair, so a kernel that needs many forms compiles the field's
     second derivative once, not once per pair.
     """
-    return jax.vmap(lambda u, v: _b_real(f, x, u, v))(us, vs)
+    return jax.vmap(lambda u, v: nested_jvp(f, x, (u, v)))(us, vs)
 
 
 def _third_and_second(f, x, us, vs, ws):
     """(C(us[i], vs[i], ws[i]), B(vs[i], ws[i])) in one vmapped nested jvp: B is the outer jvp's primal."""
-    return jax.vmap(lambda u, v, w: jax.jvp(lambda y: _b_real(f, y, v, w), (x,), (u,))[::-1])(us, vs, ws)
+    return jax.vmap(lambda u, v, w: jax.jvp(lambda y: nested_jvp(f, y, (v, w)), (x,), (u,))[::-1])(us, vs, ws)
 
 
 def hopf_forms(f, x, q):
