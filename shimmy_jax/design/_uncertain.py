@@ -52,14 +52,19 @@ _NDTRI = None
 
 def _ndtri(u):
     """The standard normal quantile of an array of u in (0, 1): JAX's, as one compiled program (op by op,
-    it compiled some fifty primitives on first use)."""
+    it compiled some fifty primitives on first use), on the values padded to a power of two of at least
+    1024 (one compilation for the sample sizes a run meets; each value is computed on its own)."""
     global _NDTRI
     if _NDTRI is None:
         import jax
         import jax.scipy.special as jss
 
         _NDTRI = jax.jit(jss.ndtri)
-    return np.asarray(_NDTRI(np.asarray(u, np.float64)))
+    u = np.asarray(u, np.float64)
+    flat = u.ravel()
+    padded = np.full(max(1024, 1 << max(0, flat.size - 1).bit_length()), 0.5)
+    padded[:flat.size] = flat
+    return np.asarray(_NDTRI(padded))[:flat.size].reshape(u.shape)
 
 
 def _ndtr(x: float) -> float:
