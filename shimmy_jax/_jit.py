@@ -86,15 +86,15 @@ class _Checks(threading.local):
 
 
 _CHECKS = _Checks()
-_DISPATCH = None  # (equinox's own jitted check, ours), once installed
+_INSTALLED = False  # the dispatcher in equinox's place
 
 
 def _install_dispatch():
     """Puts a dispatching check in place of equinox's jitted one, once per process: in a thread with an open
     block it calls a jitted copy of equinox's check of its own with `on_error="nan"`, elsewhere equinox's.
     Returns False where equinox's layout is not the expected one (nothing installed)."""
-    global _DISPATCH
-    if _DISPATCH is not None:
+    global _INSTALLED
+    if _INSTALLED:
         return True
     import equinox as eqx
     import equinox._errors as eqx_errors
@@ -115,7 +115,7 @@ def _install_dispatch():
         return original(x, pred, index, msgs, on_error=on_error)
 
     eqx_errors.branched_error_if_impl_jit = dispatch
-    _DISPATCH = (original, ours)
+    _INSTALLED = True
     return True
 
 
