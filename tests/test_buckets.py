@@ -108,3 +108,23 @@ def test_compile_logs_nest():
         jax.jit(lambda x: x * 5.0 - 1.0)(np.arange(7.0))
     assert inner.count() >= 1 and outer.count() >= inner.count() + 1
     assert outer.seconds() >= inner.seconds() > 0.0
+
+
+def test_eager_thota7_equilibrium_traces_its_newton_solve_once():
+    """The continuation asks for the straight-running equilibrium at every point, eagerly: the strut's
+    bending angle is one traced program for every load (it was traced anew on each call), and it is
+    the root of k_beta beta = F_z L sin(r + beta) found independently by SciPy."""
+    from scipy.optimize import brentq
+
+    model = sj.Thota7()
+    p0 = model.Params.defaults()
+    loads = [0.6 * float(p0.F_z), 0.8 * float(p0.F_z), float(p0.F_z)]
+    with _compile_log.record() as log:
+        betas = [float(model.equilibrium(p0.replace(F_z=fz), 30.0)[model.index("beta")]) for fz in loads]
+    traces = {name: n for name, n, _ in log.by_kernel("trace")}
+    # At most once: an earlier test in this process may have traced it already.
+    assert traces.get("_beta0", 0) <= 1 and "root_find" not in traces, traces
+    k, L, r = float(p0.k_beta), float(p0.L), float(p0.r)
+    for fz, beta in zip(loads, betas):
+        ref = brentq(lambda b: k * b - fz * L * np.sin(r + b), -1.0, 1.0, xtol=1e-15)
+        assert beta == pytest.approx(ref, rel=1e-12, abs=1e-15)

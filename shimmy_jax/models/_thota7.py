@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from typing import ClassVar
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
@@ -124,19 +125,25 @@ def strut_bending_equilibrium(p: Thota7Params) -> Float[Array, ""]:
     Returns:
         beta_0, rad, shape (); NaN where Newton did not converge.
     """
-    s = p.F_z * p.L / p.k_beta
+    # One program for every eager call (the continuation checks the equilibrium at each of its points):
+    # optimistix traces its solve anew on every call otherwise. Inside a trace the jit is inlined.
+    return _beta0(jnp.asarray(p.F_z * p.L / p.k_beta, jnp.float64), jnp.asarray(p.r, jnp.float64))
 
-    def residual(beta, args):
-        s, r = args
-        return beta - s * jnp.sin(r + beta)
 
+def _residual(beta, args):
+    s, r = args
+    return beta - s * jnp.sin(r + beta)
+
+
+@jax.jit
+def _beta0(s, r):
     # Cauchy termination on a dimensionless residual of size |beta|: atol 1e-15 stops
     # once a Newton step is below 1e-15 rad, after which the error is at round-off.
     solver = optx.Newton(rtol=1e-12, atol=1e-15)
     # throw=False: a failed solve is NaN (reported as a failed equilibrium by every caller) rather than a
     # runtime error raised through a host callback, which would also keep every program holding this
     # solve out of the persistent compilation cache.
-    sol = optx.root_find(residual, solver, s * jnp.sin(p.r), args=(s, p.r), max_steps=64, throw=False)
+    sol = optx.root_find(_residual, solver, s * jnp.sin(r), args=(s, r), max_steps=64, throw=False)
     return jnp.where(sol.result == optx.RESULTS.successful, sol.value, jnp.nan)
 
 
