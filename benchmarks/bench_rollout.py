@@ -10,7 +10,11 @@ persistent compilation cache is not used):
   of a single vmap over all runs;
 - "chunked": the default chunks (at most 117 runs of 9.2 MB of working memory each: 1 GiB), the
   history of the first run only
-  (`keep=[(0, 0, 0)]`): memory set by the chunk, not by N.
+  (`keep=[(0, 0, 0)]`): memory set by the chunk, not by N;
+- "diffrax": "one batch" with each chunk solved by the Diffrax reference (`_core._lanes_solve`, the
+  vmap of `diffrax.diffeqsolve` that `rollout` used before its fused loop, `_fused`) instead of the
+  fused loop: the ratio of their solve times is the fused loop's gain (its design allows it only
+  where Diffrax's loop costs more than twice as much).
 
 Peak resident memory from `getrusage`; the measures of every run are checked equal between the two.
 
@@ -34,7 +38,10 @@ from reference_nlg5 import TABLE1
 n, mode = int(sys.argv[1]), sys.argv[2]
 p = sj.NLG5Params.from_dict(dict(TABLE1, K_psi=20000.0, C_psi=15.0, M_s=750.0, F_z=750.0 * 9.81))
 prof = sj.linear_speed(150 / 3.6, decel=np.linspace(2.0, 8.0, n), v_end=100 / 3.6)
-kw = dict(chunk_size=n, keep="all") if mode == "one batch" else dict(keep=[(0, 0, 0)])
+if mode == "diffrax":
+    from shimmy_jax.simulation.rollout import _chunks, _core
+    _chunks.fused_lanes_solve = _core._lanes_solve
+kw = dict(keep=[(0, 0, 0)]) if mode == "chunked" else dict(chunk_size=n, keep="all")
 t0 = time.perf_counter()
 r = sj.rollout(p, prof, dt_save=2e-4, **kw)
 wall = time.perf_counter() - t0
@@ -58,7 +65,7 @@ def main():
     print(f"{'runs':>6} {'mode':>10} {'wall s':>8} {'compile s':>10} {'run s':>7} {'peak RSS MB':>12} {'kept':>5}")
     for n in sizes:
         res = {}
-        for mode in ("one batch", "chunked"):
+        for mode in ("one batch", "chunked", "diffrax"):
             r = res[mode] = run(n, mode)
             print(f"{n:>6} {mode:>10} {r['wall_s']:>8.2f} {r['compile_s']:>10.2f} {r['run_s']:>7.2f} "
                   f"{r['rss_mb']:>12.0f} {r['kept']:>5}", flush=True)
@@ -68,6 +75,13 @@ def main():
         steps = int(np.sum(np.array(one["steps"]) != np.array(chunked["steps"])))
         print(f"{n:>6} peaks: {int(np.sum(a != b))} of {n} differ, by {rel:.2g} relative at most; step counts: "
               f"{steps} differ; memory one batch / chunked = {one['rss_mb'] / chunked['rss_mb']:.2f}x", flush=True)
+        ref = res["diffrax"]
+        c = np.array(ref["peak"])
+        same = int(np.sum(np.array(one["steps"]) == np.array(ref["steps"])))
+        dev = float(np.max(np.abs(a - c) / np.abs(c)))
+        print(f"{n:>6} fused against Diffrax: run {ref['run_s'] / one['run_s']:.2f}x faster, compile "
+              f"{ref['compile_s'] / one['compile_s']:.2f}x faster; peaks within {dev:.2g} relative; {same} of {n} "
+              "step counts equal", flush=True)
 
 
 if __name__ == "__main__":

@@ -126,5 +126,5 @@ def test_eager_thota7_equilibrium_traces_its_newton_solve_once():
     assert traces.get("_beta0", 0) <= 1 and "root_find" not in traces, traces
     k, L, r = float(p0.k_beta), float(p0.L), float(p0.r)
     for fz, beta in zip(loads, betas):
-        ref = brentq(lambda b: k * b - fz * L * np.sin(r + b), -1.0, 1.0, xtol=1e-15)
+        ref = brentq(lambda b, fz=fz: k * b - fz * L * np.sin(r + b), -1.0, 1.0, xtol=1e-15)
         assert beta == pytest.approx(ref, rel=1e-12, abs=1e-15)

@@ -23,7 +23,7 @@ from ..._errors import Terminated
 from ..._jit import compiled_for
 from .._devices import map_devices
 from ..sweep import _store
-from ._core import _lanes_solve
+from ._fused import fused_lanes_solve
 
 __all__ = ["FORMAT_VERSION"]
 
@@ -50,9 +50,10 @@ def _tree_sha(obj) -> str:
 
 
 class _chunk_solver:
-    """Solves one chunk of lane indices: compiled ahead of time on its first call (and timed) on one
-    device, or shared among several `devices` (`map_devices`, each device compiling on its first call:
-    `compile_s` stays NaN). A call whose chunks are all read back from disk compiles nothing."""
+    """Solves one chunk of lane indices with the fused loop (`_fused`): compiled ahead of time on its
+    first call (and timed) on one device, or shared among several `devices` (`map_devices`, each
+    device compiling on its first call: `compile_s` stays NaN). A call whose chunks are all read back
+    from disk compiles nothing."""
 
     def __init__(self, args, devices):
         self.model, self.arrays, self.max_steps = args[0], args[1:-1], args[-1]
@@ -62,7 +63,7 @@ class _chunk_solver:
     def __call__(self, lanes):
         if self.devices is not None and len(self.devices) > 1:
             def fn(piece, *arrays):
-                return _lanes_solve(piece, self.model, *arrays, self.max_steps)
+                return fused_lanes_solve(piece, self.model, *arrays, self.max_steps)
 
             return map_devices(fn, lanes, *self.arrays, devices=self.devices)
         lanes = jnp.asarray(lanes)
@@ -70,7 +71,7 @@ class _chunk_solver:
             if self.devices is not None:
                 self.arrays = jax.device_put(self.arrays, self.devices[0])
                 lanes = jax.device_put(lanes, self.devices[0])
-            self.compiled, self.compile_s = compiled_for(_lanes_solve, lanes, self.model, *self.arrays,
+            self.compiled, self.compile_s = compiled_for(fused_lanes_solve, lanes, self.model, *self.arrays,
                                                          self.max_steps)
         elif self.devices is not None:
             lanes = jax.device_put(lanes, self.devices[0])
