@@ -29,7 +29,7 @@ import time
 import jax
 import numpy as np
 
-__all__ = ["bucket", "cached", "checks_without_callbacks", "compiled_for", "in_buckets", "structure"]
+__all__ = ["bucket", "cached", "call_compiled", "checks_without_callbacks", "compiled_for", "in_buckets", "structure"]
 
 _CACHE: dict = {}
 
@@ -70,6 +70,9 @@ def cached(key, build):
 def compiled_for(fn, *args, **kwargs):
     """The compiled executable of `fn` (an `eqx.filter_jit` or `jax.jit` function) for these arguments.
 
+    Where JAX's persistent cache is on, the program is kept exported across runs (`_exported`), so a
+    later process compiles it, from JAX's cache, without tracing it again.
+
     Returns:
         (executable, compile time in s): 0.0 when it came from the cache.
     """
@@ -78,7 +81,20 @@ def compiled_for(fn, *args, **kwargs):
         hash(key)
     except TypeError:  # an unhashable static leaf: compile without caching
         key = None
-    return cached(key, lambda: fn.lower(*args, **kwargs).compile())
+
+    def build():
+        from ._exported import compile_exported
+
+        exported = compile_exported(fn, args, kwargs)
+        return exported if exported is not None else fn.lower(*args, **kwargs).compile()
+
+    return cached(key, build)
+
+
+def call_compiled(fn, *args, **kwargs):
+    """`fn(*args, **kwargs)` through `compiled_for`: for a kernel called directly, so that a warm run takes its
+    program from the cache of exported programs instead of tracing it."""
+    return compiled_for(fn, *args, **kwargs)[0](*args, **kwargs)
 
 
 class _Checks(threading.local):

@@ -142,9 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
         register(sub)
     for command in sub.choices.values():
         command.add_argument("--no-cache", action="store_true",
-                             help="do not use JAX's persistent compilation cache (default: compiled code is kept "
-                                  "under ~/.cache/shimmy_jax/jax, or $SHIMMY_JAX_CACHE_DIR, so that a second run "
-                                  "starts warm)")
+                             help="do not use JAX's persistent compilation cache (default: compiled code, and the "
+                                  "traced programs in its folder exported/, are kept under ~/.cache/shimmy_jax/jax, "
+                                  "or $SHIMMY_JAX_CACHE_DIR, so that a second run starts warm)")
         # Every option's default and flag, for `_common.refuse_given` (an option given where it does not apply).
         command.set_defaults(_options={a.dest: (a.default, a.option_strings[-1]) for a in command._actions
                                        if a.option_strings and a.dest != "help"})

@@ -166,15 +166,15 @@ def lyapunov_at_crossings(model: GearModel, params: Parameters, speeds, is_hopf)
         (l1, kinds): l1 of shape (b, k), NaN where there is none (a real eigenvalue's crossing, an
         unused slot, a failed solve), and per set a list of k criticality labels (None there).
     """
-    from ..._jit import in_buckets
+    from ..._jit import call_compiled, in_buckets
 
     speeds, is_hopf = np.asarray(speeds, float), np.asarray(is_hopf, bool)
     b, k = speeds.shape
     if not is_hopf.any():
         return np.full((b, k), np.nan), [[None] * k for _ in range(b)]
     safe = np.where(is_hopf, speeds, speeds[is_hopf][0])
-    l1, scale, ok = in_buckets(lambda piece: _sets_jit(model, piece[0], jnp.asarray(piece[1])), (params, safe),
-                               SET_BUCKETS)
+    l1, scale, ok = in_buckets(lambda piece: call_compiled(_sets_jit, model, piece[0], jnp.asarray(piece[1])),
+                               (params, safe), SET_BUCKETS)
     good = is_hopf & ok & np.isfinite(l1)
     l1 = np.where(good, l1, np.nan)
     kinds = [[criticality_label(float(l1[i, j]), float(scale[i, j])) if good[i, j] else None for j in range(k)]

@@ -30,7 +30,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..._errors import ArgumentError
-from ..._jit import bucket
+from ..._jit import bucket, call_compiled
 from ...models._convention import model_and_params
 from ._kernel import Kernel
 from ._layout import POW2, build_layout
@@ -122,7 +122,7 @@ def _noise_weights(layout, channels, noise, records):
 
 def _residual_noise(kernel, x, a, channels, n_unknowns):
     """{channel: RMS of the unweighted residuals, with the degrees of freedom taken out}."""
-    obs = np.asarray(predict(kernel, x, a)[0])
+    obs = np.asarray(call_compiled(predict, kernel, x, a)[0])
     z, m = np.asarray(a["z"]), np.asarray(a["mask"])
     n_total = m.sum()
     out = {}
@@ -209,7 +209,7 @@ def identify(records, params, free, *, model=None, initial: str = "estimate", no
     # State scales: the RMS of each state over a solve at the start values, per record.
     a = _args(single, params, p0, log_mask, guess, np.ones_like(guess), u_mask, observable, winv, 0.0, tol)
     x = {"theta": jnp.zeros(len(free)), "u": jnp.zeros((single["t0"].size, n))}
-    ys = np.asarray(predict(kernel, x, a)[1])
+    ys = np.asarray(call_compiled(predict, kernel, x, a)[1])
     rms = np.sqrt(np.mean(ys**2, axis=1))
     scale_rec = np.maximum(rms, 1e-6 * rms.max(axis=1, keepdims=True) + 1e-300)[: len(records)]
     iterations = 0
@@ -280,7 +280,7 @@ def _result(model, params, records, free, channels, noise, sigma, kernel, x, a, 
     values = p0 * np.where(log_mask, np.exp(theta), 1.0 + theta)
     dv = np.where(log_mask, values, p0)
     se, corr, warnings, cond = parameter_statistics(J[:, keep], P, dv, free)
-    obs, _, _, y0 = (np.asarray(v) for v in predict(kernel, x, a))
+    obs, _, _, y0 = (np.asarray(v) for v in call_compiled(predict, kernel, x, a))
     z, m, ts = np.asarray(a["z"]), np.asarray(a["mask"]), np.asarray(a["ts"])
     rms, fitted, init = {}, {}, {}
     for ri, rec in enumerate(records):

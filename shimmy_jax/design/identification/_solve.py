@@ -26,6 +26,8 @@ import jax.numpy as jnp
 import optimistix as optx
 from jax.flatten_util import ravel_pytree
 
+from ..._jit import call_compiled
+
 __all__ = ["least_squares", "predict", "decrement", "INITIAL_DAMPING", "SCALE_COLUMNS", "TRUST_GROW"]
 
 INITIAL_DAMPING = 1e-2
@@ -115,14 +117,14 @@ def least_squares(kernel, x0, args, steps: int, decrement_tol: float, rtol: floa
     ones = unravel(jnp.ones_like(flat))
     a = {**args, "lm_steps": jnp.asarray(min(steps, max_steps)), "lm_decrement": jnp.asarray(float(decrement_tol))}
     if not SCALE_COLUMNS:
-        x, ok, k, r, J = _lm(kernel, x0, a, ones, rtol, atol, max_steps)
+        x, ok, k, r, J = call_compiled(_lm, kernel, x0, a, ones, rtol, atol, max_steps)
         return x, bool(ok), int(k), r, J
     a["lm_steps"] = jnp.asarray(1)
-    _, _, _, _, J0 = _lm(kernel, x0, a, ones, rtol, atol, max_steps)
+    _, _, _, _, J0 = call_compiled(_lm, kernel, x0, a, ones, rtol, atol, max_steps)
     norms = jnp.linalg.norm(J0, axis=0)
     unit = unravel(jnp.where(norms > 0, 1.0 / (jnp.sqrt(INITIAL_DAMPING) * jnp.where(norms > 0, norms, 1.0)), 1.0))
     a["lm_steps"] = jnp.asarray(max(min(steps, max_steps) - 1, 1))
-    x, ok, k, r, J = _lm(kernel, x0, a, unit, rtol, atol, max_steps)
+    x, ok, k, r, J = call_compiled(_lm, kernel, x0, a, unit, rtol, atol, max_steps)
     return x, bool(ok), int(k) + 1, r, J
 
 
