@@ -104,15 +104,13 @@ def _kernel(fn):
     return inner
 
 
-def _key(fn, leaves, treedef, mask) -> str:
-    from ._jit import _CHECKS
-
+def _key(fn, leaves, treedef, mask, nan_checks: bool) -> str:
     inner = _kernel(fn)
     module, name = getattr(inner, "__module__", "") or "", getattr(inner, "__qualname__", "")
     if module.split(".")[0] != "shimmy_jax" or "<locals>" in name:
         raise _Unkeyable("a kernel defined outside shimmy_jax's modules")
     _check_types(treedef)
-    parts = [_environment(), module, name, _stable(str(treedef)), str(_CHECKS.depth > 0)]
+    parts = [_environment(), module, name, _stable(str(treedef)), str(nan_checks)]
     parts += [f"{k}={getattr(jax.config, k, None)!r}" for k in _CONFIG]
     for x, is_array in zip(leaves, mask):
         if is_array:
@@ -232,16 +230,19 @@ def _load(path: Path):
     return json.loads(header), export.deserialize(bytearray(blob))
 
 
-def compile_exported(fn, args, kwargs):
+def compile_exported(fn, args, kwargs, nan_checks: bool = False):
     """The executable of the `eqx.filter_jit` kernel `fn` for these arguments through the cache of exported
-    programs, or None where the cache is off or cannot name the program (then the caller traces as before)."""
+    programs, or None where the cache is off or cannot name the program (then the caller traces as before).
+
+    `nan_checks`: whether the trace is made inside `_jit.checks_without_callbacks` (part of the key).
+    """
     folder = _directory()
     if folder is None:
         return None
     leaves, treedef = jax.tree_util.tree_flatten((args, kwargs))
     mask = [eqx.is_array(x) for x in leaves]
     try:
-        key = _key(fn, leaves, treedef, mask)
+        key = _key(fn, leaves, treedef, mask, nan_checks)
     except _Unkeyable:
         STATS["skipped"] += 1
         return None

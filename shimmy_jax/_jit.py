@@ -85,7 +85,7 @@ def compiled_for(fn, *args, **kwargs):
     def build():
         from ._exported import compile_exported
 
-        exported = compile_exported(fn, args, kwargs)
+        exported = compile_exported(fn, args, kwargs, _CHECKS.depth > 0)
         return exported if exported is not None else fn.lower(*args, **kwargs).compile()
 
     return cached(key, build)

@@ -21,7 +21,8 @@ MAX_BODY_LINES = 100
 # Lower layers first: a module may import its own layer and the layers before it. `plot` draws
 # results read by attribute and imports no library type, so every layer above it may draw.
 LAYERS = ["core", "plot", "models", "simulation", "analysis", "design", "studies", "cli"]
-CORE = {"shimmy_jax._checks", "shimmy_jax._compile_log", "shimmy_jax._errors", "shimmy_jax._interrupts",
+CORE = {"shimmy_jax._checks", "shimmy_jax._compile_log", "shimmy_jax._errors", "shimmy_jax._exported",
+        "shimmy_jax._interrupts",
         "shimmy_jax._jit", "shimmy_jax._json", "shimmy_jax._version", "shimmy_jax._xla_flags"}
 
 

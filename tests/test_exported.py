@@ -81,7 +81,7 @@ def test_a_warm_process_traces_nothing_it_kept_and_gets_the_same_bits(tmp_path):
 
 def _key_of(fn, *args):
     leaves, treedef = jax.tree_util.tree_flatten((args, {}))
-    return _exported._key(fn, leaves, treedef, [eqx.is_array(x) for x in leaves])
+    return _exported._key(fn, leaves, treedef, [eqx.is_array(x) for x in leaves], False)
 
 
 def _critical_args(model=None, n_cross=4):
