@@ -1,4 +1,4 @@
-"""The Diffrax programs of `simulate`, rollouts and identification hold no host callback.
+"""The Diffrax programs of `simulate` and identification, and the rollouts' fused chunks, hold no host callback.
 
 JAX's persistent compilation cache does not keep a program with a host callback, so a second run
 of a command would compile it again. Diffrax's checks of traced save times are `eqx.error_if`
@@ -93,7 +93,7 @@ def test_rollout_lanes_have_no_callback(monkeypatch):
     with pytest.raises(_Captured):
         sj.rollout(sj.NLG5Params.defaults(), sj.linear_speed(40.0, decel=200.0, v_end=20.0), dt_save=1e-3)
     fn, *args = seen["args"]
-    assert fn is _chunks._lanes_solve
+    assert fn is _chunks.fused_lanes_solve
     assert _callbacks(fn.lower(*args, **seen["kwargs"])) == 0
 
 
@@ -103,8 +103,10 @@ def test_identification_program_has_no_callback(monkeypatch):
     truth = sj.NLG5Params.defaults()
     t = np.linspace(0.0, 0.03, 31)
     record = sj.Record(t=t, speed=30.0, channels={"psi": 0.01 * np.cos(60.0 * t)})  # only its layout matters
-    seen = _captured(monkeypatch, _solve, "_lm")
+    seen = _captured(monkeypatch, _solve, "call_compiled")
     with pytest.raises(_Captured):
         sj.identify([record], truth.replace(K_psi=1.05 * truth.K_psi), ("K_psi",), initial="rest", method="single",
                     max_iterations=3)
-    assert _callbacks(seen["real"].lower(*seen["args"], **seen["kwargs"])) == 0
+    fn, *args = seen["args"]
+    assert fn is _solve._lm
+    assert _callbacks(fn.lower(*args, **seen["kwargs"])) == 0

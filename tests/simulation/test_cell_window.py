@@ -13,6 +13,7 @@ import pytest
 from conftest import STANDARD_SHIMMY
 
 import shimmy_jax as sj
+from shimmy_jax import _jit
 from shimmy_jax.simulation.sweep import _lanes
 
 
@@ -77,6 +78,9 @@ def counted_windows(monkeypatch):
         return counted
 
     monkeypatch.setattr(_lanes, "lane_window", lane_window)
+    # A fresh compile cache: a program that an earlier test of this process compiled for the same layout
+    # holds the unpatched window (the cache keys on the layout, not on `lane_window`).
+    monkeypatch.setattr(_jit, "_CACHE", {})
     return seen
 
 
