@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._jit import in_buckets
+from .._jit import call_compiled, in_buckets
 from ..simulation._devices import map_devices
 from ._linearise import _FLAT, straight_running
 
@@ -227,7 +227,7 @@ def unstable_grid(model, params, speeds, devices=None) -> tuple[np.ndarray, np.n
         nodes = chebyshev_nodes(lo, hi, n + 1)
         interp = barycentric_matrix(nodes, grid)
         unstable, affine, ok = in_buckets(
-            lambda piece: map_devices(lambda p, a, b: _affine_core(model, p, a, b), piece, nodes, interp,
+            lambda piece: map_devices(lambda p, a, b: call_compiled(_affine_core, model, p, a, b), piece, nodes, interp,
                                       devices=devices), params, set_buckets(devices))
         if bool(np.all(affine)):
             return unstable[:, :n_v], ok

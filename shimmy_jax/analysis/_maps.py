@@ -13,7 +13,7 @@ import numpy as np
 from .. import _interrupts
 from .._checks import check_arg
 from .._errors import ArgumentError
-from .._jit import compiled_for, in_buckets
+from .._jit import call_compiled, compiled_for, in_buckets
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
@@ -276,6 +276,6 @@ def root_locus(params: Parameters | None, speeds, *, model: GearModel | None = N
     v = np.asarray(check_arg("speeds", speeds, "positive", "m/s"), np.float64)
     if v.ndim != 1 or v.size < 1:
         raise ArgumentError("speeds", speeds, "a 1-D array of speeds > 0 (m/s)")
-    w, dom = in_buckets(lambda piece: _locus_core(model, params, jnp.asarray(piece)), v, (_MAP_CHUNK,))
+    w, dom = in_buckets(lambda piece: call_compiled(_locus_core, model, params, jnp.asarray(piece)), v, (_MAP_CHUNK,))
     return RootLocus(speeds=v, eigenvalues=np.asarray(w), dominant=np.asarray(dom), mode_names=mode_labels(model))
 

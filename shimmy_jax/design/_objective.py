@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._jit import in_buckets
+from .._jit import call_compiled, in_buckets
 from ..analysis._linearise import linearise
 from ..models import GearModel
 from ..models._params import Parameters
@@ -45,8 +45,8 @@ SPEED_BUCKETS = (128,)
 def abscissa_grid(model, params, speeds, loads) -> np.ndarray:
     """`_abscissa_grid` in pieces of `SPEED_BUCKETS` speeds (`_jit.in_buckets`), on the host."""
     loads = jnp.asarray(loads)
-    return in_buckets(lambda v: _abscissa_grid(model, params, jnp.asarray(v), loads), np.asarray(speeds, np.float64),
-                      SPEED_BUCKETS)
+    return in_buckets(lambda v: call_compiled(_abscissa_grid, model, params, jnp.asarray(v), loads),
+                      np.asarray(speeds, np.float64), SPEED_BUCKETS)
 
 
 def _with(params, keys, values):

@@ -47,6 +47,7 @@ import optax
 
 from .._checks import check_arg
 from .._errors import ArgumentError
+from .._jit import call_compiled
 from .._json import plain
 from ..analysis._arguments import check_speed_range
 from ..models import GearModel
@@ -270,8 +271,8 @@ def _smooth_phase(model, params, free, loads, v_min, v_max, c_bounds, k_bounds, 
     state = opt.init(u)
     log = []
     for it in range(int(iterations)):
-        val, smax, g = _objective_and_grad(model, params, free, u, speeds, jnp.asarray(loads), c0, rho, margin,
-                                           scale)
+        val, smax, g = call_compiled(_objective_and_grad, model, params, free, u, speeds, jnp.asarray(loads), c0,
+                                     rho, margin, scale)
         val, smax, g = float(val), float(smax), np.asarray(g)
         design = np.exp(np.asarray(u))
         log.append({"iteration": it, "objective": val, "soft_max_real_part": smax, "C_psi": float(design[0]),

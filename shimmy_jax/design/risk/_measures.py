@@ -25,7 +25,9 @@ def _abscissa_speeds(model, params, speeds):
 
 def _worst_nominal_speed(model, nom, speeds) -> float:
     """The grid speed where the nominal set has its largest max Re lambda, m/s."""
-    absc = np.asarray(_abscissa_speeds(model, nom, jnp.asarray(speeds)))
+    from ..._jit import call_compiled
+
+    absc = np.asarray(call_compiled(_abscissa_speeds, model, nom, jnp.asarray(speeds)))
     return float(speeds[int(np.nanargmax(absc))])
 
 
@@ -38,12 +40,15 @@ def _abscissa_batch(model, params, v):
 
 def _abscissa_at(model, params, v, devices=None):
     """max Re lambda of every set of a flat batch at one speed v (m/s), 1/s; shared among `devices`."""
-    from ..._jit import in_buckets
+    from ..._jit import call_compiled, in_buckets
     from ...analysis._hurwitz import set_buckets
     from ...simulation._devices import map_devices
 
-    return in_buckets(lambda piece: map_devices(lambda p, vv: _abscissa_batch(model, p, vv), piece, np.float64(v),
-                                                devices=devices), params, set_buckets(devices))
+    def one(p, vv):
+        return call_compiled(_abscissa_batch, model, p, vv)
+
+    return in_buckets(lambda piece: map_devices(one, piece, np.float64(v), devices=devices), params,
+                      set_buckets(devices))
 
 
 def _chunk_stability(model, params, speeds, v_star, devices=None):

@@ -17,6 +17,7 @@ import numpy as np
 
 from ..._checks import check_int, check_value
 from ..._errors import ArgumentError
+from ..._jit import call_compiled
 from ...models import GearModel
 from ...models._convention import default_model, model_keyword
 from ...models._params import Parameters
@@ -160,7 +161,7 @@ def _surrogate_search(model, b_s, f_s, sp, c0, c_lo, c_hi, max_risk, soft_v, sof
     target = math.log(max_risk)
     log = []
     for _ in range(30):
-        g, dg = _surrogate(model, b_s, f_s, jnp.asarray(u), sp, soft_v, soft_p)
+        g, dg = call_compiled(_surrogate, model, b_s, f_s, jnp.asarray(u), sp, soft_v, soft_p)
         g, dg = float(g) - target, float(dg)
         log.append({"C_psi": math.exp(u), "log_p_smooth": g + target, "dlogp_dlogC": dg})
         if not math.isfinite(g):
