@@ -8,16 +8,19 @@ the folder `exported/` of JAX's cache directory, under a key of everything the t
 
 * the package's own files (every file of `shimmy_jax`, by content) and the versions of Python,
   jax, jaxlib, equinox, diffrax, optimistix, lineax and numpy;
-* the JAX settings that change a trace (64-bit mode, matmul precision, promotion rules, PRNG);
+* JAX's settings (all but those of caching, logging and dumps), the backend, and the environment
+  variables equinox and JAX read (`EQX_*`, `JAX_*`: `EQX_ON_ERROR` changes how checks are traced);
 * the kernel (module and name), the arguments' tree structure with its static fields, the values
   of the static arguments, and the shape, dtype, weak type and placement of every array argument;
 * whether runtime checks are traced as NaN substitutions (`_jit.checks_without_callbacks`).
 
-A program is kept only where that key names it completely: a kernel defined at module level in
-`shimmy_jax`, arguments whose types all come from shimmy_jax or those libraries (a model
-subclass defined in a user's script is never kept: its source is not in the key), static values
-with a stable text form (none showing a memory address), and outputs that are arrays in tuples,
-lists, dicts and named tuples. Anything else, and any failure to export, save or load, falls back
+A program is kept only where that key names it completely: a function defined at module level in
+`shimmy_jax` and jitted there, arguments whose types all come from shimmy_jax or those libraries (a
+model subclass defined in a user's script is never kept: its source is not in the key), static
+values with a complete, stable text form (no memory address, no array, no class), and outputs
+that are arrays in tuples, lists, dicts and named tuples. The package's files are read when this
+module is imported, so a file edited later in the process's life cannot lend its key to the
+programs of the code that was loaded. Anything else, and any failure to export, save or load, falls back
 to tracing as before; a damaged file is replaced. Both runs compile the same exported program, so
 the second one finds its executable in JAX's cache. Without a cache directory (JAX's
 `jax_compilation_cache_dir`, which the command line sets unless `--no-cache`) nothing is kept.
@@ -28,6 +31,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib
+import inspect
 import json
 import os
 import re
@@ -46,9 +50,8 @@ STATS = {"saved": 0, "loaded": 0, "skipped": 0}
 
 _LIBRARIES = ("jax", "jaxlib", "equinox", "diffrax", "optimistix", "lineax", "numpy")
 _MODULES = ("shimmy_jax", "builtins", "collections", "typing") + _LIBRARIES
-_CONFIG = ("jax_enable_x64", "jax_default_matmul_precision", "jax_numpy_rank_promotion", "jax_numpy_dtype_promotion",
-           "jax_default_prng_impl", "jax_threefry_partitionable", "jax_enable_checks", "jax_debug_nans",
-           "jax_debug_infs", "jax_disable_jit")
+_CONFIG_IGNORED = ("cache", "log", "dump", "explain", "pprint", "traceback", "timeout", "pgle", "transfer", "profil")
+"""Words in the names of JAX settings that do not change a trace (caching, logging, dumps, guards)."""
 _FORMAT = b"shimmy_jax exported program 1\n"
 
 
@@ -56,15 +59,26 @@ class _Unkeyable(Exception):
     """The program cannot be named completely by a key: it is compiled without this cache."""
 
 
-@functools.cache
-def _environment() -> str:
-    """The digest of the package's files and of the library versions."""
+def _files_digest() -> str:
     h = hashlib.sha256()
     root = Path(__file__).resolve().parent
     for path in sorted(root.rglob("*")):
         if path.is_file() and "__pycache__" not in path.parts and path.suffix not in (".pyc", ".pyo"):
             h.update(str(path.relative_to(root)).encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
+_FILES = _files_digest()  # at import (9 ms): the files of the code this process runs
+
+
+@functools.cache
+def _environment() -> str:
+    """The digest of the package's files (as imported), Python, the library versions and the variables they read."""
+    h = hashlib.sha256(_FILES.encode())
     h.update(sys.version.encode())
+    for name, value in sorted(os.environ.items()):
+        if name.startswith(("EQX_", "JAX_")):
+            h.update(f"{name}={value}\0".encode())
     for name in _LIBRARIES:
         module = sys.modules.get(name) or importlib.import_module(name)
         h.update(f"{name}={getattr(module, '__version__', '?')}".encode())
@@ -89,35 +103,43 @@ def _check_types(treedef) -> None:
 
 
 def _stable(text: str) -> str:
-    if " at 0x" in text or "object at" in text:
-        raise _Unkeyable("a static value without a stable text form")
+    """`text`, where it names its value completely: no memory address, no (possibly summarised) array, no class."""
+    if any(w in text for w in (" at 0x", "object at", "array(", "<class ", "...")):
+        raise _Unkeyable("a static value without a complete, stable text form")
     return text
 
 
 def _kernel(fn):
-    """The function an `eqx.filter_jit` kernel wraps (its arrays traced, everything else static)."""
+    """The function an `eqx.filter_jit` kernel wraps (its arrays traced, everything else static): a plain
+    function of a shimmy_jax module, jitted at module level in that module (no bound method, no callable
+    object, no closure, no jit made at run time: their state is not in the key)."""
     if not (type(fn).__module__.startswith("equinox") and hasattr(fn, "lower")):
         raise _Unkeyable("not an equinox filter_jit kernel")
     inner = getattr(fn, "__wrapped__", None)
-    if not callable(inner):
-        raise _Unkeyable("not an equinox filter_jit kernel")
+    if not inspect.isfunction(inner) or inner.__closure__:
+        raise _Unkeyable("not a plain function")
+    module, name = inner.__module__ or "", inner.__qualname__
+    attribute = getattr(sys.modules.get(module), name, None)
+    if module.split(".")[0] != "shimmy_jax" or "." in name or (attribute is not inner and attribute is not fn):
+        raise _Unkeyable("a kernel defined outside shimmy_jax's modules")
+    if not any(v is fn for v in vars(sys.modules[module]).values()):
+        raise _Unkeyable("a kernel that is not a module attribute (a jit made at run time)")
     return inner
 
 
 def _key(fn, leaves, treedef, mask, nan_checks: bool) -> str:
     inner = _kernel(fn)
-    module, name = getattr(inner, "__module__", "") or "", getattr(inner, "__qualname__", "")
-    if module.split(".")[0] != "shimmy_jax" or "<locals>" in name:
-        raise _Unkeyable("a kernel defined outside shimmy_jax's modules")
     _check_types(treedef)
-    parts = [_environment(), module, name, _stable(str(treedef)), str(nan_checks)]
-    parts += [f"{k}={getattr(jax.config, k, None)!r}" for k in _CONFIG]
+    parts = [_environment(), inner.__module__, inner.__qualname__, _stable(str(treedef)), str(nan_checks),
+             jax.default_backend()]
+    parts += [_stable(f"{k}={v!r}") for k, v in sorted(jax.config.values.items())
+              if not any(w in k for w in _CONFIG_IGNORED)]
     for x, is_array in zip(leaves, mask):
         if is_array:
             sharding = getattr(x, "sharding", None)
             parts.append(f"{np.shape(x)}|{x.dtype}|{getattr(x, 'weak_type', False)}|{sharding}")
         else:
-            if not _allowed(type(x)):
+            if not _allowed(type(x)) or isinstance(x, (np.ndarray, type)):
                 raise _Unkeyable(f"static argument of type {type(x)!r}")
             parts.append(f"{type(x).__module__}.{type(x).__qualname__}:{_stable(repr(x))}")
     return hashlib.sha256("\n".join(parts).encode()).hexdigest()
@@ -274,7 +296,11 @@ def compile_exported(fn, args, kwargs, nan_checks: bool = False):
     except Exception:  # a program export cannot hold (a host callback), an output it cannot describe, no flatbuffers
         STATS["skipped"] += 1
         return None
-    compiled = _compile(exported, inner.__name__, dyn)
+    try:
+        compiled = _compile(exported, inner.__name__, dyn)
+    except Exception:  # arguments on another platform than the default backend's, say: trace as before
+        STATS["skipped"] += 1
+        return None
     try:
         _save(path, out["spec"], blob)
         STATS["saved"] += 1

@@ -29,6 +29,8 @@ import time
 import jax
 import numpy as np
 
+from . import _exported
+
 __all__ = ["bucket", "cached", "call_compiled", "checks_without_callbacks", "compiled_for", "in_buckets", "structure"]
 
 _CACHE: dict = {}
@@ -83,9 +85,7 @@ def compiled_for(fn, *args, **kwargs):
         key = None
 
     def build():
-        from ._exported import compile_exported
-
-        exported = compile_exported(fn, args, kwargs, _CHECKS.depth > 0)
+        exported = _exported.compile_exported(fn, args, kwargs, _CHECKS.depth > 0)
         return exported if exported is not None else fn.lower(*args, **kwargs).compile()
 
     return cached(key, build)

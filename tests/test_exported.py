@@ -110,5 +110,17 @@ def test_the_key_names_sources_versions_statics_and_shapes(monkeypatch):
         _key_of(_critical_batch, *_critical_args(model=_ScriptModel()))
     with pytest.raises(_exported._Unkeyable):  # a static value without a stable text form
         _key_of(_critical_batch, *_critical_args()[:3], lambda: 4, 1e-10, 100)
+    for text in (repr(np.arange(2000.0)), repr(sj.NLG5)):  # a static field's array (summarised) or class
+        with pytest.raises(_exported._Unkeyable):
+            _exported._stable(text)
     with pytest.raises(_exported._Unkeyable):  # not an equinox kernel of the package
         _key_of(jax.jit(lambda x: x), jnp.ones(3))
+    with pytest.raises(_exported._Unkeyable):  # a kernel defined outside the package's modules
+        _key_of(eqx.filter_jit(lambda x: x), jnp.ones(3))
+    # The variables equinox and JAX read: EQX_ON_ERROR changes how runtime checks are traced.
+    with monkeypatch.context() as m:
+        m.setenv("EQX_ON_ERROR", "nan")
+        _exported._environment.cache_clear()
+        assert base != _key_of(_critical_batch, *_critical_args())
+    _exported._environment.cache_clear()
+    assert base == _key_of(_critical_batch, *_critical_args())

@@ -27,8 +27,10 @@ from ._fused import fused_lanes_solve
 
 __all__ = ["FORMAT_VERSION"]
 
-FORMAT_VERSION = 1
-"""Version of the rollout chunk files (part of their settings)."""
+FORMAT_VERSION = 2
+"""Version of the rollout chunk files (part of their settings). 2: chunks solved by the fused loop, whose
+results differ from the vmapped Diffrax solve of version 1 in their last bits, so a store of version 1 is
+not resumed with them (the call says so and names the setting)."""
 
 _META = "rollout_meta.json"
 _CHUNK_FIELDS = ("max_amplitude_rad", "t_onset_s", "t_decay_s", "v_onset_mps", "v_decay_mps", "above_at_end",

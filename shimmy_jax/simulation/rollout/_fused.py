@@ -122,4 +122,5 @@ def fused_lanes_solve(lanes, model, params, profile, runways, y0s, ts, rtol, ato
     # As `rollout_core` (`_solve._status_code`): a run that ends at t1 with a non-finite save is not ok.
     finite = jnp.all(jnp.isfinite(jnp.where(reached, ys, 0.0)), axis=(1, 2))
     status = jnp.where((status == Status.OK) & ~finite, Status.NONFINITE, status)
-    return jnp.where(reached, ys, jnp.nan), t_end, status.astype(jnp.int32), c["steps"]
+    kept = reached & ~jnp.all(jnp.isinf(ys), axis=-1, keepdims=True)  # as `rollout_core`, for any inf row
+    return jnp.where(kept, ys, jnp.nan), t_end, status.astype(jnp.int32), c["steps"]
