@@ -4,8 +4,8 @@
 parameter set) lanes in chunks (`_chunks`), each one fused loop of Dopri5 steps with Diffrax's tableau
 and PID step-size rule (`_fused`: the lanes take the steps of `_core.rollout_core`, the Diffrax solve
 of one run, which stays its reference and the solve that is differentiated; the run at changing
-speed and its runway adapter `AtDistance` are in `_core`), measures per lane the peak |psi| and the onset and decay of
-shimmy (`_measures`), and keeps only the histories asked for; finished chunks can be kept on
+speed and its runway adapter `AtDistance` are in `_core`), measures per lane the peak |psi| and the
+onset and decay of shimmy (`_measures`), and keeps only the histories asked for; finished chunks can be kept on
 disk (the chunk store of `sweep`). The settings that name a call's chunks (`_run_settings`) are made
 here too.
 """
@@ -47,7 +47,8 @@ def rollout(params: Parameters | None = None, profile: SpeedProfile | None = Non
 
     Every (profile, realisation, parameter set) is one run: a Dopri5 solve with a PID step-size
     controller, the lanes of a chunk advanced together in one fused loop, each lane with its own step
-    (Diffrax's tableau and step-size rule; the same steps as `diffrax.diffeqsolve` of the run). The
+    (Diffrax's tableau and step-size rule: the steps `diffrax.diffeqsolve` takes for the run, to
+    rounding). The
     run starts at the straight-running equilibrium at V(0) with psi displaced by `psi0`. Shimmy is
     measured on |psi - psi_eq|, psi_eq the straight-running angle (0 for every shipped model).
 
