@@ -67,6 +67,7 @@ def test_fused_rollout_tabulated_profile_on_a_shared_runway(monkeypatch):
     _assert_same_runs(fused, ref)
 
 
+@pytest.mark.slow  # about 20 s: three rollouts, one of them at rtol 1e-11
 def test_fused_rollout_on_a_measured_runway_as_accurate_as_diffrax(monkeypatch):
     """A measured runway is a C1 spline with a knot every 0.1 m (about every 20 steps here): where
     the field's derivative jumps, a rounding difference can move a step across a knot, so the fused
@@ -121,6 +122,7 @@ def test_fused_rollout_rejects_and_shrinks_steps_into_nan_like_diffrax(monkeypat
     _assert_same_runs(fused, ref)
 
 
+@pytest.mark.slow  # about 10 s each: two more models' programs, both engines
 @pytest.mark.parametrize("model", [sj.Somieski(), sj.Thota7()], ids=lambda m: m.name)
 def test_fused_rollout_other_models_like_diffrax(monkeypatch, model):
     """The classical models, each through its band at changing speed."""
