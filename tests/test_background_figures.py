@@ -1,13 +1,18 @@
-"""`plot._base.background_saving`: `reproduce` draws each study's figures in a worker thread."""
+"""`plot._base.background_saving`: `reproduce` draws each study's figures in a figure process (or a worker
+thread, for a figure that cannot be pickled)."""
 
 import hashlib
 import threading
 import time
 
+import matplotlib
 import numpy as np
 import pytest
+from matplotlib.figure import Figure
+from matplotlib.ticker import FuncFormatter
 
-from shimmy_jax.plot._base import background_saving, plt, save_figure
+from shimmy_jax.plot import _base
+from shimmy_jax.plot._base import KMH, background_saving, plt, save_figure
 
 
 def _figure():
@@ -21,7 +26,7 @@ def _digest(path):
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
-def test_figures_saved_in_the_background_are_the_same_files_and_all_written_at_the_end(tmp_path):
+def test_figures_that_cannot_be_pickled_are_drawn_by_the_worker_thread(tmp_path):
     direct = save_figure(_figure(), tmp_path / "direct.png")
     threads = []
     with background_saving():
@@ -47,3 +52,49 @@ def test_a_failed_save_is_raised_by_the_check_and_when_the_block_ends(tmp_path):
                     check()
                     time.sleep(0.05)
     assert (tmp_path / "b.png").stat().st_size > 0
+
+
+def test_figures_are_drawn_by_the_figure_process_into_the_same_files(tmp_path, monkeypatch):
+    def kmh_figure():
+        fig = _figure()
+        fig.axes[0].secondary_xaxis("top", functions=KMH).set_xlabel("speed [km/h]")
+        return fig
+
+    direct = [save_figure(_figure(), tmp_path / "direct.png"), save_figure(kmh_figure(), tmp_path / "kmh.png")]
+    drawn_here = []
+    real = Figure.savefig
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: (drawn_here.append(self), real(self, *a, **k)))
+    with background_saving():
+        paths = [save_figure(_figure() if i % 2 == 0 else kmh_figure(), tmp_path / f"bg{i}.png") for i in range(4)]
+        process = _base._WORKER[-1].process.result()
+    assert drawn_here == []  # none drawn in this process
+    assert process.proc.returncode == 0  # and the figure process ended with the block
+    assert [_digest(p) for p in paths] == [_digest(d) for d in direct] * 2
+
+
+def test_the_figure_process_draws_with_the_settings_of_the_moment_of_saving(tmp_path):
+    with matplotlib.rc_context({"savefig.facecolor": "0.8", "lines.linewidth": 4.0}):
+        direct = save_figure(_figure(), tmp_path / "direct.png")
+        with background_saving():
+            grey = save_figure(_figure(), tmp_path / "grey.png")
+    with background_saving():
+        plain = save_figure(_figure(), tmp_path / "plain.png")
+    assert _digest(grey) == _digest(direct) != _digest(plain)
+
+
+def test_after_the_figure_process_is_gone_the_thread_draws_the_rest(tmp_path):
+    threads = []
+    with background_saving():
+        first = save_figure(_figure(), tmp_path / "first.png")
+        saver = _base._WORKER[-1]
+        saver.futures[-1].result()
+        saver.process.result().proc.kill()
+        fig = _figure()
+        fig.axes[0].xaxis.set_major_formatter(FuncFormatter(lambda x, _: f"{x:g} s"))  # no pickle: the thread
+        real = fig.savefig
+        fig.savefig = lambda *a, **k: (threads.append(threading.current_thread()), real(*a, **k))
+        lam = save_figure(fig, tmp_path / "lambda.png")
+        rest = [save_figure(_figure(), tmp_path / f"rest{i}.png") for i in range(2)]
+    assert len(threads) == 1 and threads[0] is not threading.main_thread()
+    assert lam.stat().st_size > 0
+    assert [_digest(p) for p in rest] == [_digest(first)] * 2

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import functools
+import operator
+import pickle
+import subprocess
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -14,7 +19,7 @@ import numpy as np  # noqa: E402
 
 __all__ = ["background_saving", "plot_time_response", "save_figure"]
 
-_WORKER: list = []  # the open `background_saving` blocks' (executor, futures), innermost last
+_WORKER: list = []  # the open `background_saving` blocks' (_Saver), innermost last
 
 _LABELS = {
     "psi": r"torsion $\psi$",
@@ -25,6 +30,10 @@ _LABELS = {
     "lam": r"tire deflection $\lambda$",
 }
 
+KMH = (functools.partial(operator.mul, 3.6), functools.partial(operator.mul, 1.0 / 3.6))
+"""m/s to km/h and back, for `secondary_xaxis(functions=KMH)`: plain functions of the standard library,
+so that a figure with a km/h axis can be drawn in the figure process (a lambda cannot be pickled)."""
+
 
 def save_figure(fig, path: str | Path) -> Path:
     """Writes `fig` as a PNG (130 dpi) and closes it.
@@ -33,46 +42,161 @@ def save_figure(fig, path: str | Path) -> Path:
     when it is drawn) already fits its labels inside the canvas, so it is saved as laid out;
     `bbox_inches="tight"`, which draws the whole figure a second time to measure it (a sixth of the
     saving time), is kept for a figure without one. Inside `background_saving` the figure is written
-    by its worker thread and the file exists once the block has ended.
+    by its worker and the file exists once the block has ended.
     """
     path = Path(path)
-    bbox = None if fig.get_layout_engine() is not None else "tight"
+    kwargs = dict(dpi=130, bbox_inches=None if fig.get_layout_engine() is not None else "tight")
     plt.close(fig)  # out of pyplot's registry now, in this thread: the figure itself stays drawable
     if _WORKER:
-        pool, futures = _WORKER[-1]
-        futures.append(pool.submit(fig.savefig, path, dpi=130, bbox_inches=bbox))
+        _WORKER[-1].submit(fig, path, kwargs)
     else:
-        fig.savefig(path, dpi=130, bbox_inches=bbox)
+        fig.savefig(path, **kwargs)
     return path
+
+
+_PROCESS_CODE = """
+import os, pickle, signal, sys, traceback
+signal.signal(signal.SIGINT, signal.SIG_IGN)  # an interrupt is the parent's to handle: it closes stdin
+out = os.fdopen(os.dup(1), "wb")
+os.dup2(2, 1)  # anything printed here goes to stderr, not into the replies
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.figure
+while True:
+    try:
+        blob, path, kwargs = pickle.load(sys.stdin.buffer)
+    except EOFError:
+        break
+    try:
+        fig, rc = pickle.loads(blob)
+        with matplotlib.rc_context(rc):
+            fig.savefig(path, **kwargs)
+        del fig
+        reply = None
+    except BaseException as exc:
+        try:
+            reply = pickle.dumps(exc)
+            pickle.loads(reply)
+        except BaseException:
+            reply = pickle.dumps(RuntimeError(traceback.format_exc()))
+    pickle.dump(reply, out)
+    out.flush()
+"""
+"""The figure process: reads (pickled (figure, rcParams), path, savefig arguments) from stdin, draws and
+writes each, and replies None or the pickled exception. It imports matplotlib and not this package."""
+
+_RC_SKIPPED = ("backend", "backend_fallback", "interactive")
+
+
+class _ProcessGone(Exception):
+    """The figure process exited or its pipes broke."""
+
+
+class _FigureProcess:
+    """One Python process that draws and writes pickled figures, one at a time, for one worker thread."""
+
+    def __init__(self):
+        self.proc = subprocess.Popen([sys.executable, "-c", _PROCESS_CODE], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE)
+
+    def save(self, blob: bytes, path: Path, kwargs: dict) -> None:
+        """Draws and writes one figure there; raises what drawing it raised, or `_ProcessGone`. Called by
+        the worker thread only."""
+        try:
+            pickle.dump((blob, str(path), kwargs), self.proc.stdin)
+            self.proc.stdin.flush()
+            reply = pickle.load(self.proc.stdout)
+        except (OSError, EOFError, pickle.UnpicklingError) as exc:
+            raise _ProcessGone from exc
+        if reply is not None:
+            raise pickle.loads(reply)
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.proc.stdin.close()
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait()
+        self.proc.stdout.close()
+
+
+class _Saver:
+    """A `background_saving` block: one worker thread, and the figure process it hands figures to."""
+
+    def __init__(self):
+        self.pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="shimmy-jax-figures")
+        self.futures: list = []
+        # Started now, so that its imports (about a second) overlap the caller's first piece of work.
+        self.process = self.pool.submit(self._start)
+
+    @staticmethod
+    def _start():
+        try:
+            return _FigureProcess()
+        except OSError:  # no interpreter to start (an embedded Python): figures are drawn in the thread
+            return None
+
+    def submit(self, fig, path: Path, kwargs: dict) -> None:
+        rc = {k: v for k, v in matplotlib.rcParams.items() if k not in _RC_SKIPPED}
+        try:
+            blob = pickle.dumps((fig, rc))
+        except Exception:  # e.g. a lambda in a formatter: drawn by the worker thread itself
+            self.futures.append(self.pool.submit(fig.savefig, path, **kwargs))
+            return
+        self.futures.append(self.pool.submit(self._save, blob, path, kwargs))
+
+    def _save(self, blob: bytes, path: Path, kwargs: dict) -> Path:
+        process = self.process.result()
+        if process is not None:
+            try:
+                process.save(blob, path, kwargs)
+                return path
+            except _ProcessGone:  # draw this one and the rest in the thread
+                process.close()
+                self.process = concurrent.futures.Future()
+                self.process.set_result(None)
+        fig, rc = pickle.loads(blob)
+        with matplotlib.rc_context(rc):
+            fig.savefig(path, **kwargs)
+        return path
+
+    def check(self) -> None:
+        for f in self.futures:
+            if f.done() and f.exception() is not None:
+                raise f.exception()
+
+    def close(self) -> None:
+        self.pool.shutdown(wait=True)
+        process = self.process.result()
+        if process is not None:
+            process.close()
 
 
 @contextlib.contextmanager
 def background_saving():
-    """Within this block `save_figure` draws and writes each figure in one worker thread while the caller
-    goes on; the block ends once every figure is written, raising the first failure. It yields a
-    function that raises the first failure among the figures written so far (for a caller that checks
-    between pieces of work rather than at the end).
+    """Within this block `save_figure` hands each figure to a worker while the caller goes on; the block
+    ends once every figure is written, raising the first failure. It yields a function that raises the
+    first failure among the figures written so far (for a caller that checks between pieces of work
+    rather than at the end).
 
-    Drawing a figure is Python and Agg work, and most of what a study does next (XLA compiling, programs
-    running) holds no Python lock, so on two cores the figures of one study are drawn while the next one
-    computes. One worker draws at a time (matplotlib's text and font caches are not shared between
-    threads); the caller only creates figures, which draws nothing.
+    The worker is a second Python process, started when the block opens: `save_figure` pickles the figure
+    (with matplotlib's settings of the moment) and the process draws and writes it, one figure at a time,
+    in order. Drawing a figure is Python work (text layout above all) that would hold this process's
+    interpreter lock while the caller traces and dispatches its programs; in a process of its own it
+    only shares the cores. A figure that cannot be pickled (a lambda in a formatter, say) is drawn by a
+    worker thread of this process instead, as is every figure where no process can be started. The
+    caller only creates figures, which draws nothing.
     """
-    pool = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="shimmy-jax-figures")
-    futures: list = []
-    _WORKER.append((pool, futures))
-
-    def check():
-        for f in futures:
-            if f.done() and f.exception() is not None:
-                raise f.exception()
-
+    saver = _Saver()
+    _WORKER.append(saver)
     try:
-        yield check
+        yield saver.check
     finally:
-        _WORKER.remove((pool, futures))
-        pool.shutdown(wait=True)
-    for f in futures:
+        _WORKER.remove(saver)
+        saver.close()
+    for f in saver.futures:
         f.result()  # the first failure, if any, once all are done
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._base import plt
+from ._base import KMH, plt
 
 __all__ = ["plot_bifurcation"]
 
@@ -74,7 +74,7 @@ def plot_bifurcation(branches, hopf_points, v_min, v_max, unstable_intervals, *,
     ax.set_ylabel(f"amplitude of {angle_label}, max over the cycle [rad]")
     ax.grid(alpha=0.3)
     ax.legend(loc="upper right", fontsize=8)
-    top = ax.secondary_xaxis("top", functions=(lambda x: x * 3.6, lambda x: x / 3.6))
+    top = ax.secondary_xaxis("top", functions=KMH)
     top.set_xlabel("forward speed [km/h]")
     ax.set_title(title)
     return fig

@@ -8,6 +8,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ._base import KMH  # noqa: E402
+
 __all__ = ["plot_risk"]
 
 
@@ -32,7 +34,7 @@ def plot_risk(result, title: str | None = None):
     ax.set_xlim(V[0], V[-1])
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize=8)
-    top = ax.secondary_xaxis("top", functions=(lambda v: v * 3.6, lambda k: k / 3.6))
+    top = ax.secondary_xaxis("top", functions=KMH)
     top.set_xlabel("speed [km/h]")
     keys = list(result.drivers)
     vals = np.array([result.drivers[k] for k in keys], dtype=np.float64)
