@@ -220,14 +220,15 @@ def _export(jitted, dyn):
     return export.export(jitted, platforms=platforms, disabled_checks=checks)(*dyn)
 
 
-def _compile(exported, name: str, dyn):
-    """The executable of an exported program, compiled under the kernel's name (as JAX's logs show it)."""
+def _compile(exported, name: str, dyn, options: dict | None = None):
+    """The executable of an exported program, compiled under the kernel's name (as JAX's logs show it), with
+    the XLA compile options `options` (None: JAX's defaults)."""
 
     def call(*arrays):
         return exported.call(*arrays)
 
     call.__name__ = call.__qualname__ = name
-    return jax.jit(call).lower(*dyn).compile()
+    return jax.jit(call).lower(*dyn).compile(compiler_options=options)
 
 
 def _save(path: Path, spec, blob: bytes) -> None:
@@ -252,11 +253,12 @@ def _load(path: Path):
     return json.loads(header), export.deserialize(bytearray(blob))
 
 
-def compile_exported(fn, args, kwargs, nan_checks: bool = False):
+def compile_exported(fn, args, kwargs, nan_checks: bool = False, options: dict | None = None):
     """The executable of the `eqx.filter_jit` kernel `fn` for these arguments through the cache of exported
     programs, or None where the cache is off or cannot name the program (then the caller traces as before).
 
     `nan_checks`: whether the trace is made inside `_jit.checks_without_callbacks` (part of the key).
+    `options`: XLA compile options of the executable (not part of the key: they do not change the program).
     """
     folder = _directory()
     if folder is None:
@@ -273,7 +275,7 @@ def compile_exported(fn, args, kwargs, nan_checks: bool = False):
     if path.exists():
         try:
             spec, exported = _load(path)
-            compiled = _compile(exported, _kernel(fn).__name__, dyn)
+            compiled = _compile(exported, _kernel(fn).__name__, dyn, options)
             STATS["loaded"] += 1
             return _Call(compiled, mask, spec)
         except Exception:  # damaged, or written by another layout: export it again below
@@ -297,7 +299,7 @@ def compile_exported(fn, args, kwargs, nan_checks: bool = False):
         STATS["skipped"] += 1
         return None
     try:
-        compiled = _compile(exported, inner.__name__, dyn)
+        compiled = _compile(exported, inner.__name__, dyn, options)
     except Exception:  # arguments on another platform than the default backend's, say: trace as before
         STATS["skipped"] += 1
         return None

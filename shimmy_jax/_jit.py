@@ -18,6 +18,13 @@ cuts a batch into pieces of a kernel's largest bucket and pads the last (or only
 copies of its last entry to the smallest bucket that holds it, so that a command compiles each
 kernel once per model and bucket whatever the sizes of the batches it meets. Every entry is
 computed on its own (the kernels vmap over the batch), so padding changes no result.
+
+Kernels whose run time goes to LAPACK (eigenvalues, linear solves) and small glue around it, the
+critical speeds, loci, maps, Lyapunov coefficients, abscissa grids and the risk surrogate, are
+marked `compiled_lightly`: they are compiled with LLVM's optimisation off (XLA's own optimisation of
+the program still runs), which took a quarter to two fifths off their compile time and left their run
+time within the noise (docs/performance.md). Integrators, whose run time is XLA's own loops, keep the
+default.
 """
 
 from __future__ import annotations
@@ -31,9 +38,30 @@ import numpy as np
 
 from . import _exported
 
-__all__ = ["bucket", "cached", "call_compiled", "checks_without_callbacks", "compiled_for", "in_buckets", "structure"]
+__all__ = ["bucket", "cached", "call_compiled", "checks_without_callbacks", "compiled_for", "compiled_lightly",
+           "in_buckets", "structure"]
 
 _CACHE: dict = {}
+
+LIGHT_OPTIONS = {"xla_backend_optimization_level": 0}
+"""XLA compile options of the kernels marked `compiled_lightly`: LLVM's optimisation level 0."""
+_LIGHT: list = []  # the kernels marked `compiled_lightly`
+
+
+def compiled_lightly(fn):
+    """Marks the jitted kernel `fn` to be compiled by `compiled_for` with `LIGHT_OPTIONS`; returns `fn`.
+
+    For a kernel whose run time goes to library calls (LAPACK) rather than to code XLA generates, so that
+    LLVM's optimisation costs compile time and buys no run time. JAX's persistent cache keys executables
+    on the compile options too, so such a kernel never shares an executable with a default compilation.
+    """
+    _LIGHT.append(fn)
+    return fn
+
+
+def compile_options(fn) -> dict | None:
+    """The XLA compile options `compiled_for` uses for `fn` (None: JAX's defaults)."""
+    return dict(LIGHT_OPTIONS) if any(fn is k for k in _LIGHT) else None
 
 
 def _key(fn, args, kwargs):
@@ -85,8 +113,9 @@ def compiled_for(fn, *args, **kwargs):
         key = None
 
     def build():
-        exported = _exported.compile_exported(fn, args, kwargs, _CHECKS.depth > 0)
-        return exported if exported is not None else fn.lower(*args, **kwargs).compile()
+        options = compile_options(fn)
+        exported = _exported.compile_exported(fn, args, kwargs, _CHECKS.depth > 0, options)
+        return exported if exported is not None else fn.lower(*args, **kwargs).compile(compiler_options=options)
 
     return cached(key, build)
 

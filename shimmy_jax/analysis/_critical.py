@@ -22,7 +22,7 @@ from jaxtyping import Array, Bool, Float, Int
 from .. import _interrupts
 from .._checks import check_arg
 from .._errors import ArgumentError
-from .._jit import compiled_for, in_buckets
+from .._jit import compiled_for, compiled_lightly, in_buckets
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
@@ -110,6 +110,7 @@ def _describe_core(model, params, v):
     return m.frequency_hz[0], m.dominant[0], m.eigenvalues[0].real
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _critical_batch(model, params, grid, max_crossings, xtol, max_steps):
     def one(p):

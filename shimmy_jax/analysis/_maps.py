@@ -13,7 +13,7 @@ import numpy as np
 from .. import _interrupts
 from .._checks import check_arg
 from .._errors import ArgumentError
-from .._jit import call_compiled, compiled_for, in_buckets
+from .._jit import call_compiled, compiled_for, compiled_lightly, in_buckets
 from .._json import JsonResult
 from ..models import GearModel
 from ..models._convention import default_model, model_keyword
@@ -113,6 +113,7 @@ _MAP_CHUNK = 256
 """Grid points (map) or speeds (root locus) per call: every map and locus compiles its kernel once."""
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _map_core(model, params, V):
     def one(p, v):
@@ -217,6 +218,7 @@ def stability_map(
 
 
 # ----- root locus -------------------------------------------------------------------------------
+@compiled_lightly
 @eqx.filter_jit
 def _locus_core(model, params, speeds):
     m = jax.vmap(lambda v: modes(params, v, model=model))(speeds)

@@ -14,7 +14,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .._jit import call_compiled, in_buckets
+from .._jit import call_compiled, compiled_lightly, in_buckets
 from ..analysis._linearise import linearise
 from ..models import GearModel
 from ..models._params import Parameters
@@ -32,6 +32,7 @@ def _real_parts(model, params, speeds, loads):
     return jax.vmap(lambda v: jax.vmap(lambda fz: one(v, fz))(loads))(speeds)
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _abscissa_grid(model, params, speeds, loads):
     """Largest real part at every (speed, load), 1/s, shape (n_speeds, n_loads)."""
@@ -59,6 +60,7 @@ def _soft_max(x, scale):
     return scale * jax.scipy.special.logsumexp(x.ravel() / scale)
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _objective_and_grad(model, params, keys, u, speeds, loads, c_ref, rho, margin, scale):
     def J(u):

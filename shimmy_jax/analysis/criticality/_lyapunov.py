@@ -35,6 +35,7 @@ import numpy as np
 
 from ..._checks import check_arg
 from ..._errors import ArgumentError
+from ..._jit import compiled_lightly
 from ..._json import JsonResult
 from ...models import GearModel
 from ...models._convention import default_model, model_keyword
@@ -142,6 +143,7 @@ SET_BUCKETS = (16,)
 model and `max_crossings`."""
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _sets_jit(model, params, speeds):
     def one(p, vs):

@@ -14,8 +14,10 @@ import jax.numpy as jnp
 import numpy as np
 
 from ... import _interrupts
+from ..._jit import compiled_lightly
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _abscissa_speeds(model, params, speeds):
     from ...analysis._linearise import spectral_abscissa
@@ -31,6 +33,7 @@ def _worst_nominal_speed(model, nom, speeds) -> float:
     return float(speeds[int(np.nanargmax(absc))])
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _abscissa_batch(model, params, v):
     from ...analysis._linearise import spectral_abscissa

@@ -17,7 +17,7 @@ import numpy as np
 
 from ..._checks import check_int, check_value
 from ..._errors import ArgumentError
-from ..._jit import call_compiled
+from ..._jit import call_compiled, compiled_lightly
 from ...models import GearModel
 from ...models._convention import default_model, model_keyword
 from ...models._params import Parameters
@@ -74,6 +74,7 @@ class RiskTuneResult:
                 f"{self.surrogate_C_psi:.6g}; {self.message}")
 
 
+@compiled_lightly
 @eqx.filter_jit
 def _surrogate(model, batch, c_scale, u, speeds, soft_v, soft_p):
     """log of the smooth probability mean_i sigmoid(softmax_V max Re lambda_i / soft_p), and its u-derivative."""
