@@ -48,6 +48,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..._jit import call_compiled, compiled_lightly
 from ...models import GearModel
 from ...models._convention import default_model, model_keyword
 from ...models._params import Parameters
@@ -132,7 +133,7 @@ def _terms_at(model, params, V, y_eq, A, omega, q) -> BautinTerms:
     return second_lyapunov_terms(lambda y: model.rhs(0.0, y, params, V, _FLAT), y_eq, A, omega, q, p)
 
 
-_terms_jit = eqx.filter_jit(_terms_at)
+_terms_jit = compiled_lightly(eqx.filter_jit(_terms_at))
 
 
 def bautin_core(model: GearModel, params: Parameters, V0, refine: bool = True) -> BautinTerms:
@@ -144,8 +145,8 @@ def bautin_core(model: GearModel, params: Parameters, V0, refine: bool = True) -
 def bautin_terms(model: GearModel, params: Parameters, V) -> BautinTerms:
     """`bautin_core` on the host, in two programs: the Hopf point (`refine_hopf_jit`, which the diagram
     has compiled already) and the terms, so that only the derivatives compile anew."""
-    h = refine_hopf_jit(model, params, jnp.asarray(V, jnp.float64))
-    return _terms_jit(model, params, h.speed, h.y_eq, h.A, h.omega, h.q)
+    h = call_compiled(refine_hopf_jit, model, params, jnp.asarray(V, jnp.float64))
+    return call_compiled(_terms_jit, model, params, h.speed, h.y_eq, h.A, h.omega, h.q)
 
 
 @model_keyword

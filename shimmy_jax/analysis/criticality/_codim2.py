@@ -26,6 +26,7 @@ import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
 
+from ..._jit import call_compiled, compiled_lightly
 from ._curve import curve_correct, curve_tangent, unpack, with_value
 from ._hopf import jacobian_at
 from ._lyapunov import hopf_core
@@ -36,6 +37,7 @@ TESTS = ("bautin", "double_hopf", "fold")
 THETA_TOL = 1e-12
 
 
+@compiled_lightly
 @eqx.filter_jit
 def point_info(model, params, key, u):
     """(l1, scale, Re and Im of the second pair) at a point u of the curve."""
@@ -54,13 +56,13 @@ def point_info(model, params, key, u):
 
 def test_values(model, params, key, u, t) -> dict:
     """The three test functions at a curve point with tangent t (scaled unknowns)."""
-    l1, _, re2, _ = (float(x) for x in point_info(model, params, key, u))
+    l1, _, re2, _ = (float(x) for x in call_compiled(point_info, model, params, key, u))
     return {"bautin": l1, "double_hopf": re2, "fold": float(t[1])}
 
 
 def _g(model, params, key, test, u, c, scale, t_ref):
     if test == "fold":
-        return float(curve_tangent(model, params, key, u, c, scale, t_ref)[1])
+        return float(call_compiled(curve_tangent, model, params, key, u, c, scale, t_ref)[1])
     return test_values(model, params, key, u, t_ref)[test]
 
 
@@ -79,7 +81,7 @@ def refine_event(model, params, key, test, a, b, ga, gb, c, scale, t_ref):
         theta = hi - ghi * (hi - lo) / (ghi - glo) if ghi != glo else 0.5 * (lo + hi)
         if not lo < theta < hi:
             theta = 0.5 * (lo + hi)
-        u, res = curve_correct(model, params, key, a + theta * (b - a), d, c, scale)
+        u, res = call_compiled(curve_correct, model, params, key, a + theta * (b - a), d, c, scale)
         if not float(res) < 1e-8:
             return u, False
         g = _g(model, params, key, test, u, c, scale, t_ref)
@@ -106,4 +108,4 @@ def event_frequencies(model, params, key, test, u) -> list[float]:
     f1 = float(unpack(u, n)[2]) / (2 * math.pi)
     if test != "double_hopf":
         return [f1]
-    return [f1, float(point_info(model, params, key, u)[3]) / (2 * math.pi)]
+    return [f1, float(call_compiled(point_info, model, params, key, u)[3]) / (2 * math.pi)]

@@ -14,6 +14,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..._jit import compiled_lightly
 from ._hopf import jacobian_at
 
 __all__ = ["with_value", "curve_residual", "curve_tangent", "curve_correct", "unpack"]
@@ -41,6 +42,7 @@ def curve_residual(model, params, key, u, c):
     return jnp.concatenate([r.real, r.imag, jnp.stack([norm.real, norm.imag])])
 
 
+@compiled_lightly
 @eqx.filter_jit
 def curve_tangent(model, params, key, u, c, scale, t_prev):
     """The unit tangent (scaled unknowns) oriented along t_prev."""
@@ -49,6 +51,7 @@ def curve_tangent(model, params, key, u, c, scale, t_prev):
     return jnp.where(jnp.dot(t, t_prev) < 0, -t, t)
 
 
+@compiled_lightly
 @eqx.filter_jit
 def curve_correct(model, params, key, u_pred, direction, c, scale):
     """Newton on the defining system plus direction . (u - u_pred) / scale = 0.

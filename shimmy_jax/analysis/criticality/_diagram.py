@@ -16,6 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..._errors import ArgumentError, ParameterError
+from ..._jit import call_compiled
 from ..._json import plain
 from ...models import GearModel
 from ...models._convention import default_model
@@ -73,7 +74,8 @@ def _starts(model, params, key, ys, v_min, v_max) -> list:
         for cr in critical_speeds(p, v_min, v_max, model=model).report(lyapunov=False).crossings:
             if cr["frequency_hz"] <= 0:
                 continue
-            h = refine_hopf_jit(model, p, jnp.asarray(cr["speed_mps"], jnp.float64))  # as `bautin_terms`: one program
+            # as `bautin_terms`: one program
+            h = call_compiled(refine_hopf_jit, model, p, jnp.asarray(cr["speed_mps"], jnp.float64))
             q = np.asarray(h.q)
             u = np.concatenate([[float(h.speed), float(y), float(h.omega)], q.real, q.imag])
             out.append((u, q))
@@ -92,12 +94,13 @@ def _trace(model, params, key, u0, q0, scale, box, ds, max_points):
             continue
         c = jnp.asarray(q0 / np.vdot(q0, q0))
         u = jnp.asarray(u0)
-        t = curve_tangent(model, params, key, u, c, scale, jnp.zeros(u0.size).at[1].set(sign).at[0].set(1e-3))
+        t = call_compiled(curve_tangent, model, params, key, u, c, scale,
+                          jnp.zeros(u0.size).at[1].set(sign).at[0].set(1e-3))
         if sign > 0:
             t_start = np.asarray(t)
         pts, step, reason = [], ds, "reached the point limit"
         while len(pts) < max_points // 2:
-            u_new, res = curve_correct(model, params, key, u + step * t * scale, t, c, scale)
+            u_new, res = call_compiled(curve_correct, model, params, key, u + step * t * scale, t, c, scale)
             if not float(res) < 1e-8:
                 step /= 2
                 if step < ds * 1e-3:
@@ -110,7 +113,7 @@ def _trace(model, params, key, u0, q0, scale, box, ds, max_points):
                 break
             q = np.asarray(unpack(u_new, n)[3])
             c = jnp.asarray(q / np.vdot(q, q))
-            t = curve_tangent(model, params, key, u_new, c, scale, t)
+            t = call_compiled(curve_tangent, model, params, key, u_new, c, scale, t)
             pts.append((np.asarray(u_new), np.asarray(t), c))
             u = u_new
             if len(pts) > 3 and np.linalg.norm((np.asarray(u)[:3] - u0[:3]) / np.asarray(scale)[:3]) < 0.6 * step:

@@ -28,6 +28,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 
+from ..._jit import compiled_lightly
 from ...models._runway import FlatRunway
 from .._linearise import straight_running
 
@@ -137,5 +138,5 @@ def adjoint_vector(A, omega, q):
     return p / jnp.conj(jnp.vdot(p, q))
 
 
-refine_hopf_jit = eqx.filter_jit(refine_hopf)
+refine_hopf_jit = compiled_lightly(eqx.filter_jit(refine_hopf))
 """`refine_hopf` jitted once for every caller (the diagram's starts, the Bautin points' l2)."""
