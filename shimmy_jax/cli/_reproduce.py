@@ -48,8 +48,8 @@ def register(sub) -> None:
                        "table and the paper's conclusions checked one by one.")
     p.add_argument("--out", metavar="DIR", default="results", help="output directory (default: results)")
     p.add_argument("--only", metavar="NAME[,NAME]", help="run only these studies")
-    p.add_argument("--quick", action="store_true", help="reduced sizes: a smoke run (70-100 s on two cores "
-                   "with a fresh compilation cache, 40-55 s once it is warm)")
+    p.add_argument("--quick", action="store_true", help="reduced sizes: a smoke run (80-120 s on two cores "
+                   "with a fresh compilation cache, 25-35 s once it is warm)")
     p.add_argument("--force", action="store_true", help="overwrite an earlier report in DIR")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=_cmd_reproduce)
