@@ -98,3 +98,21 @@ def test_after_the_figure_process_is_gone_the_thread_draws_the_rest(tmp_path):
     assert len(threads) == 1 and threads[0] is not threading.main_thread()
     assert lam.stat().st_size > 0
     assert [_digest(p) for p in rest] == [_digest(first)] * 2
+
+
+def test_warnings_of_drawing_in_the_figure_process_are_raised_here(tmp_path):
+    fig = _figure()
+    fig.axes[0].set_title("\u6f22")  # a glyph the default font lacks: matplotlib warns when it draws
+    with pytest.warns(UserWarning, match="missing from font"):
+        with background_saving():
+            path = save_figure(fig, tmp_path / "warned.png")
+    assert path.stat().st_size > 0
+
+
+def test_a_relative_path_is_the_callers(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with background_saving():
+        (tmp_path / "later").mkdir()
+        monkeypatch.chdir(tmp_path / "later")
+        save_figure(_figure(), "here.png")
+    assert (tmp_path / "later" / "here.png").stat().st_size > 0

@@ -24,7 +24,7 @@ def _cmd_reproduce(args) -> int:
     results = []
     t0 = time.perf_counter()
     bar = tqdm(mods, desc="studies", unit="study", file=sys.stderr, disable=args.no_progress)
-    # Each study's figures are drawn in a worker thread while the next study computes; every figure is
+    # Each study's figures are drawn by a figure process while the next study computes; every figure is
     # written before the report (a study's wall time in the report is then its own work, without them).
     with background_saving() as figures_written:
         for mod in bar:

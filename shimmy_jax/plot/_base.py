@@ -6,9 +6,11 @@ import concurrent.futures
 import contextlib
 import functools
 import operator
+import os
 import pickle
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 import matplotlib
@@ -55,7 +57,7 @@ def save_figure(fig, path: str | Path) -> Path:
 
 
 _PROCESS_CODE = """
-import os, pickle, signal, sys, traceback
+import os, pickle, signal, sys, traceback, warnings
 signal.signal(signal.SIGINT, signal.SIG_IGN)  # an interrupt is the parent's to handle: it closes stdin
 out = os.fdopen(os.dup(1), "wb")
 os.dup2(2, 1)  # anything printed here goes to stderr, not into the replies
@@ -67,23 +69,33 @@ while True:
         blob, path, kwargs = pickle.load(sys.stdin.buffer)
     except EOFError:
         break
-    try:
-        fig, rc = pickle.loads(blob)
-        with matplotlib.rc_context(rc):
-            fig.savefig(path, **kwargs)
-        del fig
-        reply = None
-    except BaseException as exc:
+    error = None
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
         try:
-            reply = pickle.dumps(exc)
-            pickle.loads(reply)
+            fig, rc = pickle.loads(blob)
+            with matplotlib.rc_context(rc):
+                fig.savefig(path, **kwargs)
+            del fig
+        except BaseException as exc:
+            try:
+                error = pickle.dumps(exc)
+                pickle.loads(error)
+            except BaseException:
+                error = pickle.dumps(RuntimeError(traceback.format_exc()))
+    raised = []
+    for w in caught:
+        try:
+            category = pickle.dumps(w.category)
         except BaseException:
-            reply = pickle.dumps(RuntimeError(traceback.format_exc()))
-    pickle.dump(reply, out)
+            category = pickle.dumps(UserWarning)
+        raised.append((str(w.message), category, w.filename, w.lineno))
+    pickle.dump((error, raised), out)
     out.flush()
 """
 """The figure process: reads (pickled (figure, rcParams), path, savefig arguments) from stdin, draws and
-writes each, and replies None or the pickled exception. It imports matplotlib and not this package."""
+writes each, and replies with the pickled exception or None and the warnings drawing raised. It imports
+matplotlib and not this package."""
 
 _RC_SKIPPED = ("backend", "backend_fallback", "interactive")
 
@@ -105,11 +117,13 @@ class _FigureProcess:
         try:
             pickle.dump((blob, str(path), kwargs), self.proc.stdin)
             self.proc.stdin.flush()
-            reply = pickle.load(self.proc.stdout)
-        except (OSError, EOFError, pickle.UnpicklingError) as exc:
+            error, raised = pickle.load(self.proc.stdout)
+        except Exception as exc:  # a broken pipe, an end of file, a reply out of step: it is gone
             raise _ProcessGone from exc
-        if reply is not None:
-            raise pickle.loads(reply)
+        for message, category, filename, lineno in raised:  # here, under this process's filters
+            warnings.warn_explicit(message, pickle.loads(category), filename, lineno)
+        if error is not None:
+            raise pickle.loads(error)
 
     def close(self) -> None:
         with contextlib.suppress(OSError):
@@ -135,10 +149,11 @@ class _Saver:
     def _start():
         try:
             return _FigureProcess()
-        except OSError:  # no interpreter to start (an embedded Python): figures are drawn in the thread
+        except Exception:  # no interpreter to start (an embedded Python): figures are drawn in the thread
             return None
 
     def submit(self, fig, path: Path, kwargs: dict) -> None:
+        path = Path(os.path.abspath(path))  # the process's working directory is the one of the block's start
         rc = {k: v for k, v in matplotlib.rcParams.items() if k not in _RC_SKIPPED}
         try:
             blob = pickle.dumps((fig, rc))
@@ -157,9 +172,10 @@ class _Saver:
                 process.close()
                 self.process = concurrent.futures.Future()
                 self.process.set_result(None)
-        fig, rc = pickle.loads(blob)
-        with matplotlib.rc_context(rc):
-            fig.savefig(path, **kwargs)
+        # With the settings of now, as for a figure that could not be pickled: setting them here would
+        # change them for the caller's thread too.
+        fig, _ = pickle.loads(blob)
+        fig.savefig(path, **kwargs)
         return path
 
     def check(self) -> None:
@@ -168,10 +184,12 @@ class _Saver:
                 raise f.exception()
 
     def close(self) -> None:
-        self.pool.shutdown(wait=True)
-        process = self.process.result()
-        if process is not None:
-            process.close()
+        try:
+            self.pool.shutdown(wait=True)
+        finally:
+            process = self.process.result() if self.process.done() and not self.process.exception() else None
+            if process is not None:
+                process.close()
 
 
 @contextlib.contextmanager
@@ -183,11 +201,12 @@ def background_saving():
 
     The worker is a second Python process, started when the block opens: `save_figure` pickles the figure
     (with matplotlib's settings of the moment) and the process draws and writes it, one figure at a time,
-    in order. Drawing a figure is Python work (text layout above all) that would hold this process's
-    interpreter lock while the caller traces and dispatches its programs; in a process of its own it
-    only shares the cores. A figure that cannot be pickled (a lambda in a formatter, say) is drawn by a
-    worker thread of this process instead, as is every figure where no process can be started. The
-    caller only creates figures, which draws nothing.
+    in order; the warnings drawing raises are raised again here. Drawing a figure is Python work (text
+    layout above all) that would hold this process's interpreter lock while the caller traces and
+    dispatches its programs; in a process of its own it only shares the cores. A figure that cannot be
+    pickled (a lambda in a formatter, say) is drawn by a worker thread of this process instead, with the
+    settings of the moment it is drawn, as is every figure where no process can be started or after it
+    is gone. The caller only creates figures, which draws nothing.
     """
     saver = _Saver()
     _WORKER.append(saver)

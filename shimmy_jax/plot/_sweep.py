@@ -10,6 +10,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ._base import KMH  # noqa: E402
+
 __all__ = ["plot_amplitude_vs_speed"]
 
 
@@ -57,7 +59,7 @@ def plot_amplitude_vs_speed(result, title: str | None = None):
     ax.set_xlim(V.min(), V.max() if V.max() > V.min() else V.min() + 1.0)
     ax.set_ylim(bottom=0.0)
     ax.grid(alpha=0.3)
-    top = ax.secondary_xaxis("top", functions=(lambda v: v * 3.6, lambda k: k / 3.6))
+    top = ax.secondary_xaxis("top", functions=KMH)
     top.set_xlabel("forward speed [km/h]")
     ax.legend(loc="upper right", fontsize=8)
     if title is None:
