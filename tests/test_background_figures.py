@@ -72,13 +72,19 @@ def test_figures_are_drawn_by_the_figure_process_into_the_same_files(tmp_path, m
     assert [_digest(p) for p in paths] == [_digest(d) for d in direct] * 2
 
 
-def test_the_figure_process_draws_with_the_settings_of_the_moment_of_saving(tmp_path):
-    with matplotlib.rc_context({"savefig.facecolor": "0.8", "lines.linewidth": 4.0}):
+def test_the_figure_process_draws_with_the_settings_of_the_moment_of_saving(tmp_path, monkeypatch):
+    grey_rc = {"savefig.facecolor": "0.8", "lines.linewidth": 4.0}
+    with matplotlib.rc_context(grey_rc):
         direct = save_figure(_figure(), tmp_path / "direct.png")
-        with background_saving():
-            grey = save_figure(_figure(), tmp_path / "grey.png")
+    drawn_here = []
+    real = Figure.savefig
+    monkeypatch.setattr(Figure, "savefig", lambda self, *a, **k: (drawn_here.append(self), real(self, *a, **k)))
     with background_saving():
+        with matplotlib.rc_context(grey_rc):
+            grey = save_figure(_figure(), tmp_path / "grey.png")
+        # back to the defaults before the block ends: each figure keeps the settings of its saving
         plain = save_figure(_figure(), tmp_path / "plain.png")
+    assert drawn_here == []  # both drawn by the figure process
     assert _digest(grey) == _digest(direct) != _digest(plain)
 
 
