@@ -87,15 +87,29 @@ def check() -> None:
         _raise(_pending[0])
 
 
+_COMPUTING = threading.Lock()
+"""Held by the helper thread of `call` while it computes: computations started by `call` run one at a time.
+
+Two threads computing at once (a user's threads, or a computation started while an abandoned one still
+runs) can hang XLA:CPU for ever, every thread idle inside the computations: two threads of `critical_speeds`
+on 1 or 2 CPU devices hung in 3 of 3 processes, and finished in 4 s with the computations taken in turn
+(`tests/test_interrupts.py`)."""
+
+
+def _computed(fn, args, kwargs):
+    with _COMPUTING:
+        return jax.block_until_ready(fn(*args, **kwargs))
+
+
 def call(fn, *args, **kwargs):
     """`jax.block_until_ready(fn(*args, **kwargs))`, computed on a helper thread while this one waits.
 
     The wait is in slices of 50 ms, so SIGINT or SIGTERM raise here within that time; the
-    abandoned computation runs on to its end on its daemon thread. Exceptions of `fn` are
-    raised here.
+    abandoned computation runs on to its end on its daemon thread, and the next `call` waits for
+    it (`_COMPUTING`: one computation at a time). Exceptions of `fn` are raised here.
     """
     check()
-    box, done = _start(lambda: jax.block_until_ready(fn(*args, **kwargs)), "shimmy-jax-compute")
+    box, done = _start(lambda: _computed(fn, args, kwargs), "shimmy-jax-compute")
     while not done.wait(_POLL_S):
         check()
     check()

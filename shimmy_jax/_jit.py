@@ -21,10 +21,10 @@ computed on its own (the kernels vmap over the batch), so padding changes no res
 
 Kernels whose run time goes to LAPACK (eigenvalues, linear solves) and small glue around it, the
 critical speeds, loci, maps, Lyapunov coefficients and the Hopf-curve kernels, abscissa grids, the
-damper's objective and the risk surrogate, are marked `compiled_lightly`: they are compiled with LLVM's optimisation off (XLA's own optimisation of
-the program still runs), which took a quarter to two fifths off their compile time and left their run
-time within the noise (docs/performance.md). Integrators, whose run time is XLA's own loops, keep the
-default.
+damper's objective and the risk surrogate, are marked `compiled_lightly`: they are compiled with
+LLVM's optimisation off (XLA's own optimisation of the program still runs), which took a quarter to
+two fifths off their compile time and left their run time within the noise (docs/performance.md).
+Integrators, whose run time is XLA's own loops, keep the default.
 """
 
 from __future__ import annotations

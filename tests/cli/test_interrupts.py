@@ -239,3 +239,31 @@ def test_long_commands_stop_within_seconds(tmp_path, name, sig, rc, word):
     assert proc.returncode == rc, err[-2000:]
     assert word in err and "Traceback" not in err
     assert waited < 2.5
+
+
+_TWO_THREADS = """
+import os, sys, threading
+import jax
+jax.config.update("jax_num_cpu_devices", 1)
+import numpy as np
+import shimmy_jax as sj
+p = sj.NLG5Params.defaults()
+def work(k):
+    for i in range(3):
+        sj.critical_speeds(p.replace(K_psi=np.linspace(1e4, 5e4, 7 + k + 3 * i)), 0.5, 90.0)
+threads = [threading.Thread(target=work, args=(k,), daemon=True) for k in range(2)]
+for t in threads:
+    t.start()
+for t in threads:
+    t.join(60)
+print("alive", sum(t.is_alive() for t in threads), flush=True)
+os._exit(0)
+"""
+
+
+def test_two_threads_computing_at_once_finish():
+    """Two threads of critical speeds at once: computations through `call` are taken in turn (without the turns,
+    XLA:CPU hung with every thread idle in 3 of 3 processes)."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT), SHIMMY_JAX_CACHE_DIR="")
+    r = subprocess.run([sys.executable, "-c", _TWO_THREADS], env=env, capture_output=True, text=True, timeout=300)
+    assert r.stdout.split() == ["alive", "0"], r.stderr[-2000:]
