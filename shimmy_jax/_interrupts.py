@@ -93,7 +93,7 @@ _COMPUTING = threading.Lock()
 Two threads computing at once (a user's threads, or a computation started while an abandoned one still
 runs) can hang XLA:CPU for ever, every thread idle inside the computations: two threads of `critical_speeds`
 on 1 or 2 CPU devices hung in 3 of 3 processes, and finished in 4 s with the computations taken in turn
-(`tests/test_interrupts.py`)."""
+(`tests/cli/test_interrupts.py`)."""
 
 
 def _computed(fn, args, kwargs):
