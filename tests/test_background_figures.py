@@ -122,3 +122,32 @@ def test_a_relative_path_is_the_callers(tmp_path, monkeypatch):
         monkeypatch.chdir(tmp_path / "later")
         save_figure(_figure(), "here.png")
     assert (tmp_path / "later" / "here.png").stat().st_size > 0
+
+
+def test_a_figure_process_started_after_an_interrupted_close_is_closed(monkeypatch):
+    """An interrupt while the block waits for its worker, before the process has started: the process is
+    closed once it has, not left running."""
+    go, closed = threading.Event(), []
+
+    class Process:
+        def close(self):
+            closed.append(self)
+
+    def start():
+        go.wait(10)
+        return Process()
+
+    monkeypatch.setattr(_base._Saver, "_start", staticmethod(start))
+    saver = _base._Saver()
+    real_shutdown = saver.pool.shutdown
+
+    def interrupted(wait=True):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(saver.pool, "shutdown", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        saver.close()
+    assert closed == []  # not started yet
+    go.set()
+    real_shutdown(wait=True)
+    assert len(closed) == 1

@@ -187,9 +187,14 @@ class _Saver:
         try:
             self.pool.shutdown(wait=True)
         finally:
-            process = self.process.result() if self.process.done() and not self.process.exception() else None
-            if process is not None:
-                process.close()
+            # At once if the process has started; if the wait was interrupted before it had, as soon as it has.
+            self.process.add_done_callback(_close_started)
+
+
+def _close_started(started: concurrent.futures.Future) -> None:
+    process = None if started.exception() is not None else started.result()
+    if process is not None:
+        process.close()
 
 
 @contextlib.contextmanager
